@@ -12,6 +12,7 @@
     rcp-gateway worst-case --algorithm A  worst-case steering search (thesis chapter 5)
     rcp-gateway report FILE.json          self-contained HTML report of a run, sweep or study
     rcp-gateway a2l [--algorithm A]       the A2L of the gateway's XCP memory (run --xcp serves it)
+    rcp-gateway monitor -c CH | --log F   live view of the bus, receive-only (docs/monitor.md)
 
 Exit status 0 on success; on error, one line on stderr and a non-zero status.
 """
@@ -22,7 +23,7 @@ import contextlib
 import sys
 
 from rcp_gateway import __version__
-from rcp_gateway.cli import live, lockstep, logs, studies, xcp
+from rcp_gateway.cli import live, lockstep, logs, monitor, studies, xcp
 from rcp_gateway.cli import common
 from rcp_gateway.cli.common import CliError, OneLineParser, check_args, is_stdout
 from rcp_gateway.logs.reader import LogError
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     logs.add_parsers(sub)       # compare, replay
     studies.add_parsers(sub)    # sweep, study delay, worst-case, report (rcp_gateway/studies/)
     xcp.add_parsers(sub)        # a2l (XCP on CAN: docs/calibration.md)
+    monitor.add_parsers(sub)    # monitor: the live view (rcp_gateway/monitor/)
     return p
 
 
