@@ -303,3 +303,4 @@ def test_monitor_on_a_live_udp_multicast_bus(tmp_path):
     # gateway's own frames back to it, so its frames_foreign_command counts those, not ours)
     assert frames["ESC_TgPrs"]["count"] + frames["GW_Status"]["count"] <= timing["frames_sent"]
     assert view["frames"] and f"udp_multicast channel '{group}'" in m_out
+    assert "monitor: cpu priority SCHED_IDLE, nice 19" in m_err     # the gateway's loop goes first

@@ -4,11 +4,12 @@
     rcp-gateway monitor --channel vcan0 --plain --duration 10 --json v.json
     rcp-gateway monitor --log out/swd.log --speed 4                          # a recording
 
-Receive-only (the bus is wrapped so that send() raises), in a process of its own, niced by
-default so that on a busy host the gateway's loop gets the CPU first.
+Receive-only (the bus is wrapped so that send() raises), in a process of its own, at idle CPU
+priority by default (SCHED_IDLE) so that on a busy host the gateway's loop gets the CPU first.
 """
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -30,6 +31,27 @@ def _textual_app():
             raise CliError(MISSING_TEXTUAL) from None
         raise
     return MonitorApp
+
+
+def lower_priority(how: str) -> str:
+    """idle: SCHED_IDLE (the monitor runs only on CPU time no other process wants: the gateway
+    and the plant always preempt it) and nice 19; low: nice 19; normal: unchanged. What was
+    done, for the line the command prints."""
+    if how == "normal":
+        return "normal (unchanged)"
+    done = []
+    if how == "idle" and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            done.append("SCHED_IDLE")
+        except OSError as err:
+            done.append(f"SCHED_IDLE refused ({err.strerror})")
+    try:
+        os.nice(19 - os.nice(0))
+        done.append("nice 19")
+    except OSError as err:
+        done.append(f"nice refused ({err.strerror})")
+    return ", ".join(done)
 
 
 def make_feed(args):
@@ -60,23 +82,22 @@ def make_feed(args):
 
 
 def cmd_monitor(args) -> int:
+    if args.headless and (args.plain or args.duration is None):
+        raise CliError("--headless draws the terminal app without a terminal: with --duration, not --plain")
     if args.refresh_hz is not None and not 0.2 <= args.refresh_hz <= 50:
         raise CliError(f"--refresh-hz must be 0.2..50, got {args.refresh_hz:g}")
     app_class = None if args.plain else _textual_app()   # before the bus opens: nothing to undo
     feed, what = make_feed(args)
-    if args.nice and args.log is None:
-        # live: the gateway's loop goes first on a busy host (a replay disturbs no one)
-        try:
-            os.nice(args.nice)
-        except OSError:
-            pass
+    if args.log is None:
+        # live: the gateway's loop goes first on a shared host (a replay disturbs no one)
+        print(f"monitor: cpu priority {lower_priority(args.cpu_priority)}", file=sys.stderr)
     print(f"monitor: {what}", file=sys.stderr if not args.plain else sys.stdout, flush=True)
     try:
         if args.plain:
             view = _run_plain(feed, args, what)
         else:
             app = app_class(feed, what, refresh_hz=args.refresh_hz or 5.0)
-            _run_app(app, args.duration)
+            _run_app(app, args.duration, headless=args.headless)
             view = feed.view()
     finally:
         feed.stop()
@@ -88,15 +109,9 @@ def cmd_monitor(args) -> int:
     return 0
 
 
-def _run_app(app, duration: float | None) -> None:
-    if duration is not None:
-        original = app.on_mount
-
-        def on_mount():
-            original()
-            app.set_timer(duration, app.exit)
-        app.on_mount = on_mount
-    app.run()
+def _run_app(app, duration: float | None, headless: bool = False) -> None:
+    app.exit_after = duration
+    app.run(headless=headless)
 
 
 def _run_plain(feed, args, what: str):
@@ -139,8 +154,10 @@ def add_parsers(sub) -> None:
     m.add_argument("--status-every", type=float, default=1.0,
                    help="with --plain: seconds between views (0: only the last)")
     m.add_argument("--refresh-hz", type=float, help="terminal app refreshes per second (default 5)")
-    m.add_argument("--nice", type=int, default=10,
-                   help="on a live bus, raise the monitor's niceness by N (default 10: the gateway's loop "
-                        "goes first on a busy host; 0: leave it)")
+    m.add_argument("--cpu-priority", choices=("idle", "low", "normal"), default="idle",
+                   help="on a live bus: idle (default) runs the monitor under SCHED_IDLE and nice 19, so the "
+                        "gateway and the plant always get the CPU first; low: nice 19 only; normal: unchanged")
     m.add_argument("--json", type=Path, help="write the last view as JSON (- for stdout)")
+    # the terminal app drawn without a terminal (bench/bench_monitor.py: its full cost, no tty)
+    m.add_argument("--headless", action="store_true", help=argparse.SUPPRESS)
     m.set_defaults(func=cmd_monitor)

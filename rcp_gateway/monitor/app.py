@@ -39,9 +39,9 @@ class MonitorApp(App):
 
     TITLE = "rcp-gateway monitor"
     CSS = """
-    #top { height: auto; }
-    #vehicle, #gateway { width: 1fr; height: auto; padding: 0 1; }
-    #wheels { width: 1fr; height: auto; padding: 0 1; }
+    #top { height: 16; }
+    #vehicle, #gateway, #wheels { width: 1fr; height: 16; padding: 0 1; }
+    #trend-title { height: 1; }
     Sparkline { height: 3; margin: 0 1; }
     #tables { height: 1fr; }
     DataTable { width: 1fr; }
@@ -54,6 +54,7 @@ class MonitorApp(App):
         self.source = source
         self.refresh_s = 1.0 / refresh_hz
         self.paused = False
+        self.exit_after: float | None = None     # s of wall time (`monitor --duration`)
         self.last_view: MonitorView | None = None
         self._yaw = deque(maxlen=TREND_POINTS)
         self._ref = deque(maxlen=TREND_POINTS)
@@ -85,6 +86,8 @@ class MonitorApp(App):
         if self.feed.done.is_set() or self.feed._thread is None:
             self.feed.start()
         self.set_interval(self.refresh_s, self.refresh_view)
+        if self.exit_after is not None:
+            self.set_timer(self.exit_after, self.exit)
         self.refresh_view()
 
     def action_pause(self) -> None:
@@ -96,19 +99,19 @@ class MonitorApp(App):
             return
         view = self.feed.view()
         self.last_view = view
-        self.query_one("#vehicle", Static).update(_pairs("vehicle", vehicle_lines(view)))
+        self.query_one("#vehicle", Static).update(_pairs("vehicle", vehicle_lines(view)), layout=False)
         gw = gateway_lines(view)
         if self.feed.error:
             gw.append(("feed", self.feed.error))
         elif self.feed.done.is_set():
             gw.append(("feed", "ended"))
-        self.query_one("#gateway", Static).update(_pairs("gateway (0x3A0, 0x3B0)", gw, _gateway_alarm))
+        self.query_one("#gateway", Static).update(_pairs("gateway (0x3A0, 0x3B0)", gw, _gateway_alarm), layout=False)
         wheels = Table(title="wheels", expand=True, box=None, title_justify="left")
         for col in ("", "target bar", "measured bar", "motor tgt N m", "motor N m"):
             wheels.add_column(col, justify="right")
         for row in wheel_rows(view):
             wheels.add_row(*row)
-        self.query_one("#wheels", Static).update(wheels)
+        self.query_one("#wheels", Static).update(wheels, layout=False)
         if view.yaw_rate.value is not None:
             # a sparkline scales to its own range: the yaw rate, and its error against the
             # reference (0 when the wire carries no reference), each with its range in the title
@@ -120,7 +123,7 @@ class MonitorApp(App):
             self.query_one("#trend-title", Static).update(
                 f"yaw rate {min(self._yaw):+.1f}..{max(self._yaw):+.1f} deg/s (upper); yaw rate - reference "
                 + (f"{min(self._ref):+.1f}..{max(self._ref):+.1f} deg/s (lower)" if self._ref else
-                   "(no reference on the wire)") + f"; last {len(self._yaw)} refreshes")
+                   "(no reference on the wire)") + f"; last {len(self._yaw)} refreshes", layout=False)
         self._fill(self.query_one("#frames", DataTable), self._frame_keys,
                    [(r[0] + r[1], r) for r in frame_rows(view)],
                    ("id", "frame", "count", "rate Hz", "DBC Hz", "age", "state", "rejected"))
@@ -137,5 +140,7 @@ class MonitorApp(App):
                 keys.add(key)
                 table.add_row(*row, key=key)
             else:
-                for col, value in zip(columns, row):
-                    table.update_cell(key, col, value)
+                old = table.get_row(key)
+                for col, value, was in zip(columns, row, old):
+                    if value != was:      # (each update redraws the table)
+                        table.update_cell(key, col, value)
