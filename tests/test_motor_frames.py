@@ -50,7 +50,10 @@ def _run(t_loss, duration=1.0, corrupt=False):
     try:
         result = simulate("straight", "none", vehicle="suv-in-wheel-motors",
                           maneuver_params={"speed_kph": 60.0, "duration": duration},
-                          tick_hooks=(hook,), channel=channel)
+                          tick_hooks=(hook,), channel=channel,
+                          # the gateway's own 0x3A1 (zero torque: no ESC) kept off the bus: this
+                          # test's sender is the one commanding the machines
+                          faults=(f"stop:0x{codec.frame_id(MOTOR_COMMAND_FRAME):03X}",))
     finally:
         sender.shutdown()
         listener.shutdown()

@@ -36,4 +36,15 @@ def test_study_table_and_json(tmp_path):
     assert all(r["em_energy_kj"] is None for r in out["brakes_only"])
     text = format_study(out)
     assert "paper var#4 dynamic" in text and "16.1" in text
+    # the project's ESC loop (lockstep, gateway + plant): its interventions per point
+    esc = {r["label"]: r for r in out["esc_loop"]}
+    assert list(esc) == ["ESC dynamic", "ESC fixed b=0.5 m=0.1", "ESC fixed b=0.3 m=0.3",
+                         "ESC brakes only, fixed b=0.3", "ESC brakes only, dynamic"]
+    assert all(isinstance(r["interventions"], int) and r["interventions"] >= 1 for r in esc.values())
+    assert "the project's ESC loop" in text
+    # the machines work in the ESC's interventions; the dynamic weights move the split there too
+    d, c = esc["ESC dynamic"], esc["ESC fixed b=0.5 m=0.1"]
+    assert d["motor_torque_integral_knms"] > 0.1 and c["motor_torque_integral_knms"] > 0.1
+    assert d["brake_torque_integral_knms"] > 1.1 * c["brake_torque_integral_knms"]
+    assert esc["ESC brakes only, dynamic"]["motor_torque_integral_knms"] == 0.0
     (tmp_path / "s.json").write_text(json.dumps(out))

@@ -209,3 +209,23 @@ def test_run_caps_daq_frames_per_cycle_by_the_bus_budget_and_says_when_told_more
     assert len(lines) == 1 and "66.1 %" in lines[0] and "2 would keep it" in lines[0]
     assert config_from_args(p.parse_args(["--xcp", "--rate-hz", "1000"]), warn=lines.append).max_odt == 1
     assert len(lines) == 2 and "over its 60 % budget" in lines[1]
+
+
+def test_the_daq_cap_counts_the_motor_frames_on_a_car_with_machines():
+    """A car with [motors]: the gateway sends 0x3A1 every cycle and the plant 0x120, so at 200 Hz
+    the bus has room for one DAQ frame per cycle, not two (58.1 % vs 63.4 % worst case with 2)."""
+    import argparse
+
+    from rcp_gateway.cli.xcp import add_run_args, budget_max_odt, config_from_args, xcp_bus_load
+    from rcp_gateway.wire.budget import LOAD_LIMIT
+    from sim_plant.params import load_vehicle
+    assert budget_max_odt(200.0) == 2 and budget_max_odt(200.0, motors=True) == 1
+    assert xcp_bus_load(1, 200.0, motors=True) <= LOAD_LIMIT < xcp_bus_load(2, 200.0, motors=True)
+    assert xcp_bus_load(1, 200.0, motors=True) > xcp_bus_load(1, 200.0)
+    p = argparse.ArgumentParser()
+    p.add_argument("--rate-hz", type=float, default=200.0)
+    p.add_argument("--vehicle-file")
+    add_run_args(p)
+    motor_file = load_vehicle("suv-in-wheel-motors").source
+    assert config_from_args(p.parse_args(["--xcp", "--vehicle-file", str(motor_file)])).max_odt == 1
+    assert config_from_args(p.parse_args(["--xcp", "--vehicle-file", str(load_vehicle("suv-thesis").source)])).max_odt == 2

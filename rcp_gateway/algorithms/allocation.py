@@ -27,7 +27,7 @@ import scipy.sparse as sp
 
 from rcp_gateway.wire.codec import SteerState
 
-from .vehicle import ControllerVehicleParams
+from .vehicle import ActuatorModel, ControllerVehicleParams, actuator_models  # noqa: F401 (re-exported)
 
 FL, FR, RL, RR = range(4)
 _OVERSTEER, _UNDERSTEER = SteerState.OVERSTEER, SteerState.UNDERSTEER
@@ -343,47 +343,6 @@ class ControlAllocator:
 
 
 @dataclass(frozen=True)
-class ActuatorModel:
-    """One actuator as the allocation sees it: torques at the wheel, N m."""
-    kind: str                  # "brake" or "motor"
-    wheel: int                 # FL, FR, RL, RR = 0..3
-    lower: float               # N m, position limit
-    upper: float               # N m
-    rate_up: float             # N m/s, largest increase
-    rate_down: float           # N m/s, largest decrease (> 0)
-    dead_time: float           # s
-    lag: float                 # s
-
-
-def actuator_models(data: dict, source: str = "<vehicle>") -> tuple[ActuatorModel, ...]:
-    """The actuators of a parsed vehicle TOML: four friction brakes from [hcu] and [brakes]
-    (pressure limits and rates times each axle's torque per bar), then one machine per wheel
-    from [motors] if present (an "axle" machine counts as two half machines, as in the
-    plant). Raises ValueError naming a missing key."""
-    def get(section, key):
-        try:
-            v = data[section][key]
-        except (KeyError, TypeError):
-            raise ValueError(f"{source}: missing [{section}] {key} (actuator model)") from None
-        return v
-    hcu = {k: float(get("hcu", k)) for k in ("dead_time", "lag", "build_rate_bar_per_s",
-                                            "release_rate_bar_per_s", "max_pressure_bar")}
-    gains = [float(get("brakes", "torque_per_bar_front"))] * 2 + [float(get("brakes", "torque_per_bar_rear"))] * 2
-    out = [ActuatorModel("brake", w, 0.0, hcu["max_pressure_bar"] * g, hcu["build_rate_bar_per_s"] * g,
-                         hcu["release_rate_bar_per_s"] * g, hcu["dead_time"], hcu["lag"])
-           for w, g in enumerate(gains)]
-    if "motors" in data:
-        m = {k: get("motors", k) for k in ("arrangement", "axles", "max_torque", "rate_limit", "dead_time", "lag")}
-        share = 0.5 if m["arrangement"] == "axle" else 1.0
-        wheels = {"front": (FL, FR), "rear": (RL, RR), "all": (FL, FR, RL, RR)}[m["axles"]]
-        for w in wheels:
-            t = share * float(m["max_torque"])
-            r = share * float(m["rate_limit"])
-            out.append(ActuatorModel("motor", w, -t, t, r, r, float(m["dead_time"]), float(m["lag"])))
-    return tuple(out)
-
-
-@dataclass(frozen=True)
 class BlendingConfig:
     zeta: float = 0.1                  # SAE 2013-01-0712: weight of the actuation term
     weight_fx: float = 1e-9            # SAE: W_v = diag(1e-9, 1, 1)
@@ -435,10 +394,14 @@ class BlendedAllocator:
     `step(state, ...) -> (result, new state)`; the osqp instance is only a warm start (reset()
     makes a rerun bit-identical)."""
 
-    def __init__(self, vehicle: ControllerVehicleParams, actuators: Sequence[ActuatorModel],
+    def __init__(self, vehicle: ControllerVehicleParams, actuators: Sequence[ActuatorModel] | None,
                  ts: float, config: BlendingConfig | None = None):
+        """actuators: None = the vehicle's own (its file's [hcu], [brakes], [motors])."""
         if not ts > 0:
             raise ValueError(f"sample time must be > 0, got {ts!r}")
+        actuators = vehicle.actuators if actuators is None else actuators
+        if not actuators:
+            raise ValueError(f"{vehicle.source or 'vehicle'}: no actuator models to allocate over")
         self.vehicle, self.actuators, self.ts = vehicle, tuple(actuators), float(ts)
         self.cfg = config or BlendingConfig()
         self.n = len(self.actuators)
@@ -505,19 +468,31 @@ class BlendedAllocator:
         B = self.effectiveness(steer_angle)
         wu = self.weights(yaw_rate_error)
         u, status = self._solve(B, wu, lo, up, yaw_moment_demand, longitudinal_demand, lateral_demand)
-        # new state: every pipeline takes the command; its oldest command acts on the output
-        outs, pipes = [], []
-        for m, y, pipe, ui in zip(self.actuators, state.output, state.pipeline, u):
-            seq = pipe + (ui,)
-            outs.append(_lag_step(y, seq[0], m, self.ts))
-            pipes.append(seq[1:])
         brake = [0.0] * 4
         motor = [0.0] * 4
         for m, ui in zip(self.actuators, u):
             (brake if m.kind == "brake" else motor)[m.wheel] += ui
         res = BlendResult(tuple(brake), tuple(motor), tuple(u), tuple(lo), tuple(up), tuple(pred),
                           tuple((B @ np.array(u)).tolist()), tuple(wu.tolist()), status)
-        return res, BlendState(tuple(outs), tuple(pipes))
+        return res, self.advance(state, u)
+
+    def advance(self, state: BlendState, command: Sequence[float]) -> BlendState:
+        """The state one sample on after `command` (per actuator) was sent: every pipeline
+        takes its command; its oldest command acts on the modelled output. Also how a caller
+        that commands without the QP (a release) keeps the model in step with the actuators."""
+        outs, pipes = [], []
+        for m, y, pipe, ui in zip(self.actuators, state.output, state.pipeline, command):
+            seq = pipe + (float(ui),)
+            outs.append(_lag_step(y, seq[0], m, self.ts))
+            pipes.append(seq[1:])
+        return BlendState(tuple(outs), tuple(pipes))
+
+    def moment_capacity(self, sign: float, steer_angle: float) -> float:
+        """Largest |Mz| in direction `sign` the actuators' position limits give (no rate limit):
+        the saturation the ESC's back-calculation unwinds against."""
+        eff = self.effectiveness(steer_angle)[2]
+        return float(sum(max(sign * e * m.upper, sign * e * m.lower, 0.0)
+                         for e, m in zip(eff.tolist(), self.actuators)))
 
     def _solve(self, B, wu, lo, up, mz, fx_dem, fy_dem):
         c = self.cfg

@@ -23,8 +23,10 @@ from typing import NamedTuple
 
 from rcp_gateway.wire.codec import Algorithm, ControlMode, SteerState
 
-from .allocation import AllocationConfig, ControlAllocator, effectiveness
-from .interface import PASSIVE_COMMAND, EscCommand, EscInputs, passive_command, screen_inputs
+from .allocation import (AllocationConfig, BlendedAllocator, BlendingConfig, ControlAllocator,
+                         effectiveness)
+from .interface import (PASSIVE_COMMAND, ZERO_TORQUE, EscCommand, EscInputs, passive_command,
+                        screen_inputs)
 from .reference import (G, ForceReference, ReferenceConfig, ReferenceModel, SideslipEstimator,
                         SpeedEstimator)
 from .vehicle import ControllerVehicleParams
@@ -151,7 +153,8 @@ class _EscBase:
     gains_type: type = EntryGains
 
     def __init__(self, vehicle: ControllerVehicleParams, gains=None, allocation: str = "qp",
-                 allocation_config: AllocationConfig | None = None, **gain_overrides):
+                 allocation_config: AllocationConfig | None = None,
+                 blending_config: BlendingConfig | None = None, **gain_overrides):
         names = {f.name for f in fields(self.gains_type)}
         unknown = set(gain_overrides) - names
         if unknown:
@@ -163,6 +166,10 @@ class _EscBase:
         acfg = allocation_config or AllocationConfig()
         self.allocator = ControlAllocator(vehicle, replace(acfg, method=allocation,
                                                            friction=self.gains.friction))
+        # A car with electric machines: brakes + machines blended (SAE 2013-01-0712, issue 16);
+        # built at the first step, whose dt is the sample time its actuator models run at.
+        self.blending_config = blending_config or BlendingConfig()
+        self.blender: BlendedAllocator | None = None
         rcfg = ReferenceConfig(friction=self.gains.friction)
         self._speed = SpeedEstimator(rcfg)
         self._ref = ReferenceModel(vehicle, rcfg)
@@ -175,6 +182,10 @@ class _EscBase:
     # -- state ----------------------------------------------------------------
     def reset(self) -> None:
         self.allocator.reset()
+        if self.blender is not None:
+            self.blender.reset()
+            self._blend_state = self.blender.initial_state()
+        self._motor = ZERO_TORQUE
         self._speed.reset()
         self._ref.reset()
         self._active = False
@@ -193,6 +204,12 @@ class _EscBase:
     def calibration(self) -> dict:
         """The calibration dataclasses of this controller by group: what retune() accepts."""
         return {"gains": self.gains, "allocation": self.allocator.cfg}
+
+    def _blender(self, dt: float) -> BlendedAllocator | None:
+        if self.blender is None and self.vehicle.has_motors:
+            self.blender = BlendedAllocator(self.vehicle, None, dt, self.blending_config)
+            self._blend_state = self.blender.initial_state()
+        return self.blender
 
     def retune(self, gains=None, allocation=None) -> None:
         """Replace the gains and/or the allocation config between two steps: a calibration
@@ -290,20 +307,31 @@ class _EscBase:
         realised = 0.0
         steer_state = SteerState.NEUTRAL
         iters = 0
+        blender = self._blender(dt)
+        motor = ZERO_TORQUE
         if self._active:
             unsat = law.moment
             steer_state = self._classify(unsat, law.turn, ref.yaw_rate_ref, law.small)
             fz, fy = law.normal_force, law.lateral_force
             if unsat != 0.0:
-                cap = self._moment_capacity(math.copysign(1.0, unsat), delta, steer_state, fz, fy)
+                sign = math.copysign(1.0, unsat)
+                cap = (blender.moment_capacity(sign, delta) if blender is not None else
+                       self._moment_capacity(sign, delta, steer_state, fz, fy))
                 cap = min(cap, g.max_yaw_moment)
                 demand = min(max(unsat, -cap), cap)
-            res = self.allocator.allocate(demand, delta, self._pressure, dt, steer_state,
-                                          yaw_rate_error=law.urgency, normal_force=fz,
-                                          lateral_force=fy)
-            pressure = res.pressure_bar
-            realised = res.yaw_moment
-            iters = res.iterations
+            if blender is not None:
+                # brakes + machines over one QP, bounds around each actuator's predicted state
+                res, self._blend_state = blender.step(self._blend_state, demand, delta, law.urgency)
+                pressure = tuple(t / k for t, k in zip(res.brake_torque, v.torque_per_bar))
+                motor = res.motor_torque
+                realised = res.realised[2]
+            else:
+                res = self.allocator.allocate(demand, delta, self._pressure, dt, steer_state,
+                                              yaw_rate_error=law.urgency, normal_force=fz,
+                                              lateral_force=fy)
+                pressure = res.pressure_bar
+                realised = res.yaw_moment
+                iters = res.iterations
             self._after_allocation(demand, unsat, dt)
         else:
             rel = self.allocator.cfg.release_rate_bar_per_s * dt
@@ -311,7 +339,14 @@ class _EscBase:
         pmax = v.max_pressure_bar
         pressure = tuple(min(max(float(p), 0.0), pmax) for p in pressure)
         self._pressure = pressure
-        commanding = any(p > 0.0 for p in pressure)
+        if blender is not None and not self._active:
+            # no intervention: the machines go to zero torque at once (their own rate limit
+            # ramps them), the brakes release; the allocator's model follows what was sent
+            self._blend_state = blender.advance(self._blend_state, [
+                pressure[m.wheel] * v.torque_per_bar[m.wheel] if m.kind == "brake" else 0.0
+                for m in blender.actuators])
+        self._motor = motor
+        commanding = any(p > 0.0 for p in pressure) or any(t != 0.0 for t in motor)
         diag = {
             "speed": vx, "road_wheel_angle": delta,
             "yaw_rate_ref": ref.yaw_rate_ref, "yaw_rate_ref_linear": ref.yaw_rate_linear,
@@ -327,7 +362,7 @@ class _EscBase:
             return EscCommand((0.0, 0.0, 0.0, 0.0), ControlMode.PASSIVE, False, SteerState.NEUTRAL,
                               0.0, None, MappingProxyType(diag))
         return EscCommand(pressure, ControlMode.PRESSURE_CONTROL, True, steer_state, demand, None,
-                          MappingProxyType(diag))
+                          MappingProxyType(diag), motor)
 
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         raise NotImplementedError

@@ -45,6 +45,9 @@ class EscCommand:
     yaw_moment_demand: float               # N m, positive = counter-clockwise
     fault: str | None                      # why the controller is passive (None if healthy)
     diagnostics: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    # N m per wheel FL FR RL RR, + drive / - regenerative: the electric machines' torque
+    # targets (0x3A1) on a car that has them; zero otherwise and in every safe state
+    motor_torque: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
 @runtime_checkable
@@ -60,6 +63,7 @@ class EscController(Protocol):
 
 
 ZERO_PRESSURE = (0.0, 0.0, 0.0, 0.0)
+ZERO_TORQUE = (0.0, 0.0, 0.0, 0.0)
 
 
 def passive_command(fault: str | None = None,

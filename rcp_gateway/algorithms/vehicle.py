@@ -1,8 +1,10 @@
 """Vehicle calibration the controller may know, read from the plant's vehicle file.
 
 The gateway reads only what a real ESC carries as calibration data: sections [body],
-[steering], [wheel], [brakes], [esc]. It never reads [tyre] or [hcu] (plant internals),
-and never plant state: everything dynamic arrives on the bus.
+[steering], [wheel], [brakes], [esc], and the data sheets of the actuators it commands:
+[hcu] (dead time, lag, pressure build/release rates, pressure limit) and [motors] (the
+electric machines' torque and rate limits, dead time, lag), as `actuators`. It never reads
+[tyre] (plant internals) nor plant state: everything dynamic arrives on the bus.
 """
 from __future__ import annotations
 
@@ -42,6 +44,58 @@ class VehicleFileError(ValueError):
     """The vehicle file lacks a key the controller needs, or a value is not usable."""
 
 
+FL, FR, RL, RR = range(4)
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    """One actuator as the allocation sees it: torques at the wheel, N m."""
+    kind: str                  # "brake" or "motor"
+    wheel: int                 # FL, FR, RL, RR = 0..3
+    lower: float               # N m, position limit
+    upper: float               # N m
+    rate_up: float             # N m/s, largest increase
+    rate_down: float           # N m/s, largest decrease (> 0)
+    dead_time: float           # s
+    lag: float                 # s
+
+
+def actuator_models(data: dict, source: str = "<vehicle>") -> tuple[ActuatorModel, ...]:
+    """The actuators of a parsed vehicle TOML: four friction brakes from [hcu] and [brakes]
+    (pressure limits and rates times each axle's torque per bar), then one machine per wheel
+    from [motors] if present (an "axle" machine counts as two half machines, as in the
+    plant). Raises VehicleFileError naming a missing or unusable key."""
+    def get(section, key):
+        try:
+            v = data[section][key]
+        except (KeyError, TypeError):
+            raise VehicleFileError(f"{source}: missing [{section}] {key} (actuator model)") from None
+        return v
+
+    def num(section, key, positive=True):
+        v = get(section, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
+            raise VehicleFileError(f"{source}: [{section}] {key} = {v!r} must be a finite number"
+                                   + (" > 0" if positive else ""))
+        return float(v)
+    hcu = {k: num("hcu", k, k not in ("dead_time", "lag")) for k in
+           ("dead_time", "lag", "build_rate_bar_per_s", "release_rate_bar_per_s", "max_pressure_bar")}
+    gains = [num("brakes", "torque_per_bar_front")] * 2 + [num("brakes", "torque_per_bar_rear")] * 2
+    out = [ActuatorModel("brake", w, 0.0, hcu["max_pressure_bar"] * g, hcu["build_rate_bar_per_s"] * g,
+                         hcu["release_rate_bar_per_s"] * g, hcu["dead_time"], hcu["lag"])
+           for w, g in enumerate(gains)]
+    if "motors" in data:
+        arrangement, axles = get("motors", "arrangement"), get("motors", "axles")
+        wheels = {"front": (FL, FR), "rear": (RL, RR), "all": (FL, FR, RL, RR)}.get(axles)
+        if wheels is None:
+            raise VehicleFileError(f"{source}: [motors] axles = {axles!r}: use front, rear or all")
+        share = 0.5 if arrangement == "axle" else 1.0
+        t, r = share * num("motors", "max_torque"), share * num("motors", "rate_limit")
+        dead, lag = num("motors", "dead_time", False), num("motors", "lag", False)
+        out.extend(ActuatorModel("motor", w, -t, t, r, r, dead, lag) for w in wheels)
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class ControllerVehicleParams:
     """Calibration data of the ESC (SI units; pressures in bar).
@@ -65,6 +119,16 @@ class ControllerVehicleParams:
     cornering_stiffness_front: float
     cornering_stiffness_rear: float
     source: str = ""
+    # the actuators' models ([hcu] + [brakes], [motors]): the allocation's bounds and rates
+    actuators: tuple[ActuatorModel, ...] = ()
+
+    @property
+    def has_motors(self) -> bool:
+        """The car has electric machines the gateway commands (0x3A1)."""
+        return any(m.kind == "motor" for m in self.actuators)
+
+    def brake_model(self, wheel: int) -> ActuatorModel | None:
+        return next((m for m in self.actuators if m.kind == "brake" and m.wheel == wheel), None)
 
     @property
     def cg_to_rear_axle(self) -> float:
@@ -113,4 +177,4 @@ class ControllerVehicleParams:
                                    + ", ".join(missing))
         if not 0 < values["cg_to_front_axle"] < values["wheelbase"]:
             raise VehicleFileError(f"{source}: [body] cg_to_front_axle must lie inside the wheelbase")
-        return cls(**values, source=source)
+        return cls(**values, source=source, actuators=actuator_models(data, source))

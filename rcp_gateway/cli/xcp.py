@@ -37,24 +37,37 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                         "within the 60 %% budget at --rate-hz, 2 at 200 Hz; rcp-gateway bus-budget --xcp-odts N)")
 
 
-def xcp_bus_load(odts_per_cycle: int, rate_hz: float, bitrate: int | None = None) -> float:
+def xcp_bus_load(odts_per_cycle: int, rate_hz: float, bitrate: int | None = None,
+                 motors: bool = False) -> float:
     """Worst-case bus load (fraction of the bitrate) of the DBC's frames plus an XCP session
-    of `odts_per_cycle` DAQ frames per cycle (budget_rows). The motor-torque frame is left
-    out: the gateway does not send 0x3A1 (yet)."""
+    of `odts_per_cycle` DAQ frames per cycle (budget_rows). motors: the car has electric
+    machines, so the bus also carries 0x3A1 (the gateway's torque targets) and 0x120."""
     from rcp_gateway.wire.budget import bus_budget
     from rcp_gateway.wire.bus import BITRATE_DEFAULT
     from rcp_gateway.wire.codec import Codec
-    rows = bus_budget(Codec(), motors=False) + budget_rows(odts_per_cycle, rate_hz,
+    rows = bus_budget(Codec(), motors=motors) + budget_rows(odts_per_cycle, rate_hz,
                                                            XcpConfig(max_odt=max(odts_per_cycle, 1)))
     return sum(r.bits_per_s for r in rows) / (bitrate or BITRATE_DEFAULT)
 
 
-def budget_max_odt(rate_hz: float, bitrate: int | None = None, config: XcpConfig = XcpConfig()) -> int:
+def budget_max_odt(rate_hz: float, bitrate: int | None = None, config: XcpConfig = XcpConfig(),
+                   motors: bool = False) -> int:
     """The most DAQ frames per cycle (0..the slave's max_odt) that keep the bus within the
-    bus budget's ceiling at `rate_hz` (xcp_bus_load)."""
+    bus budget's ceiling at `rate_hz` (xcp_bus_load; motors: with the machines' frames)."""
     from rcp_gateway.wire.budget import LOAD_LIMIT
-    fits = [n for n in range(config.max_odt + 1) if xcp_bus_load(n, rate_hz, bitrate) <= LOAD_LIMIT]
+    fits = [n for n in range(config.max_odt + 1) if xcp_bus_load(n, rate_hz, bitrate, motors) <= LOAD_LIMIT]
     return max(fits, default=0)
+
+
+def _has_motors(args) -> bool:
+    """The run's car has electric machines (its vehicle file's [motors]): the gateway then
+    sends 0x3A1 every cycle and the plant 0x120, both in the bus budget."""
+    from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
+    path = getattr(args, "vehicle_file", None)
+    if path is None and getattr(args, "vehicle", None) is not None:
+        from sim_plant.params import load_vehicle
+        path = load_vehicle(args.vehicle).source
+    return ControllerVehicleParams.from_toml(path).has_motors
 
 
 def config_from_args(args, warn=lambda line: print(line, file=sys.stderr)) -> XcpConfig | None:
@@ -64,7 +77,8 @@ def config_from_args(args, warn=lambda line: print(line, file=sys.stderr)) -> Xc
     if not getattr(args, "xcp", True):
         return None
     rate_hz = getattr(args, "rate_hz", 200.0)
-    allowed = budget_max_odt(rate_hz)
+    motors = _has_motors(args)
+    allowed = budget_max_odt(rate_hz, motors=motors)
     max_odt = getattr(args, "xcp_max_odt", None)
     if max_odt is None:
         max_odt = max(allowed, 1)
@@ -73,7 +87,7 @@ def config_from_args(args, warn=lambda line: print(line, file=sys.stderr)) -> Xc
                  f"(rcp-gateway bus-budget --xcp-odts 1 --rate-hz {rate_hz:g})")
     elif max_odt > allowed and 1 <= max_odt <= 252:
         warn(f"XCP: --xcp-max-odt {max_odt} allows a worst-case bus load of "
-             f"{100 * xcp_bus_load(max_odt, rate_hz):.1f} % at {rate_hz:g} Hz, over the 60 % budget "
+             f"{100 * xcp_bus_load(max_odt, rate_hz, motors=motors):.1f} % at {rate_hz:g} Hz, over the 60 % budget "
              f"({allowed} would keep it)")
     return XcpConfig(cmd_id=args.xcp_cmd_id, res_id=args.xcp_res_id, extended_id=args.xcp_extended_id,
                      idle_timeout_s=getattr(args, "xcp_idle_timeout", None), max_odt=max_odt)

@@ -34,8 +34,8 @@ from rcp_gateway.runtime.plausibility import PlausibilityLimits
 from rcp_gateway.runtime.ratekeeper import Ratekeeper, SampleWindow, percentiles_ms
 from rcp_gateway.runtime.redundancy import RedundancyParams
 from rcp_gateway.runtime.snapshot import SensorSnapshot
-from rcp_gateway.wire.codec import (COMMAND_FRAME, FAULT_NAMES, STATUS_FRAME, Codec,
-                                    ControlMode, FrameError)
+from rcp_gateway.wire.codec import (COMMAND_FRAME, FAULT_NAMES, MOTOR_COMMAND_FRAME, STATUS_FRAME, WHEELS,
+                                    Codec, ControlMode, FrameError)
 
 RATE_RANGE_HZ = (50.0, 1000.0)
 BUS_DOWN_FAULT = "bus_down"
@@ -155,6 +155,19 @@ class Gateway:
         if not self.max_pressure_bar <= dbc_max:
             raise ValueError(f"{vehicle.source or 'vehicle'}: [esc] max_pressure_bar = {self.max_pressure_bar:g} bar "
                              f"is above the {COMMAND_FRAME} range of {dbc_max:g} bar")
+        # A car with electric machines: 0x3A1 with their torque targets every cycle (zero in
+        # every safe state, like 0x3A0's release); the limit the command may reach
+        self.motor_frame = vehicle.has_motors
+        self.max_motor_torque = max((max(-m.lower, m.upper) for m in vehicle.actuators if m.kind == "motor"),
+                                    default=0.0)
+        if self.motor_frame:
+            self._motor_names = tuple(f"motor_target_torque_{w}" for w in WHEELS)
+            self._motor_counter = codec.counter_signal(MOTOR_COMMAND_FRAME)
+            lo, hi = codec.signal_range(self._motor_names[0])
+            if not (-lo >= self.max_motor_torque and hi >= self.max_motor_torque):
+                raise ValueError(f"{vehicle.source or 'vehicle'}: [motors] max_torque {self.max_motor_torque:g} N m "
+                                 f"is outside the {MOTOR_COMMAND_FRAME} range {lo:g}..{hi:g} N m")
+        self._motor_sent = 0
         self.controller = controller or make_controller(config.algorithm, vehicle)
         self.shadows = [make_controller(name, vehicle) for name in config.shadows]
         self.snapshot = SensorSnapshot(codec, config.expected_frames, config.timeout_factor,
@@ -221,6 +234,8 @@ class Gateway:
         if self.config.transmit and (not self.bus_down or self._probe):
             self._probe = False      # while down: this passive command is the probe
             self.send(self.codec.command_message(command.target_pressure_bar, command.control_mode, now))
+            if not self.bus_down and self.motor_frame:
+                self.send(self._motor_message(command, now))
             if not self.bus_down:
                 self.send(self._status_message(command, inputs.faults, lateness, now))
         if self.config.record_history:
@@ -300,7 +315,20 @@ class Gateway:
             return passive_command(implausible[0] if implausible else command.fault or sorted(stale)[0])
         if not all(math.isfinite(p) and 0.0 <= p <= self.max_pressure_bar for p in command.target_pressure_bar):
             return passive_command("controller_output_invalid")
+        tmax = self.max_motor_torque
+        if not all(math.isfinite(t) and -tmax <= t <= tmax for t in command.motor_torque):
+            return passive_command("controller_output_invalid")   # also: torque on a car without machines
         return command
+
+    def _motor_message(self, command: EscCommand, now: float) -> can.Message:
+        """0x3A1: the machines' torque targets; zero whenever the command is passive (any fault,
+        stale input, passive ESC), the same safe state as the HCU's release."""
+        torque = command.motor_torque if command.control_mode != ControlMode.PASSIVE else (0.0,) * 4
+        values = dict(zip(self._motor_names, torque))
+        if self._motor_counter is not None:
+            values[self._motor_counter] = self._motor_sent % 16
+        self._motor_sent += 1
+        return self.codec.message(MOTOR_COMMAND_FRAME, values, now)
 
     def _status_message(self, command: EscCommand, input_faults, lateness: float, now: float) -> can.Message:
         overrun = self._ratekeeper is not None and self._ratekeeper.overruns > self._overrun_seen

@@ -1,11 +1,18 @@
 """The SAE 2013-01-0712 allocation study (issue 16): fixed weights vs the dynamic weights.
 
+Two loops, both reported:
+- the DIRECT loop (run_point, below): plant <-> allocation with a simple yaw-moment law on
+  true states, no bus, no ESC: what the paper studies, the allocation alone;
+- the ESC loop (esc_point): the project's closed loop, gateway + plant in lockstep on the
+  bus, the yaw-rate ESC with its allocation (BlendedAllocator on the motor car, sending the
+  machines' targets in 0x3A1; the brakes-only allocator on suv-thesis), fixed vs dynamic
+  weights, with the ESC's interventions of each.
+
 Sine with Dwell at 80 km/h, 150 deg (the paper's maneuver), on the in-wheel-motor SUV
 (suv-in-wheel-motors) and, for comparison, the same car with friction brakes only
 (suv-thesis). Each point: the plant (sim_plant, 1 kHz) in a DIRECT loop with the blended
 allocation (allocation.BlendedAllocator) every 5 ms, no bus and no ESC: the ESCs of the
-gateway do not command the machines yet (0x3A1 exists, the gateway does not send it), so this
-study isolates what the paper studies, the allocation. High level: the paper's is a PI on the
+direct loop isolates what the paper studies, the allocation. High level: the paper's is a PI on the
 yaw-rate and sideslip errors; ours a P law on the yaw-rate error against the project's driver
 reference (lockstep.simulate.driver_reference's model), Mz = K_P (r_ref - r), K_P below, with
 true (noise-free) states. Criteria: evaluation's `sae_criteria` (eq. 22-27) of each run.
@@ -113,6 +120,70 @@ def run_point(point: Point, amplitude_deg: float = 150.0, speed_kph: float = 80.
             "wall_s": time.perf_counter() - t0}
 
 
+@dataclass(frozen=True)
+class EscPoint:
+    label: str
+    vehicle: str
+    dynamic: bool
+    brake_weight: float | None = None
+    motor_weight: float | None = None
+    algorithm: str = "yaw-rate"
+
+
+def esc_point(point: EscPoint, amplitude_deg: float = 150.0, speed_kph: float = 80.0) -> dict:
+    """One lockstep run of the project's ESC (gateway + plant on the bus) with fixed or dynamic
+    allocation weights: the criteria, FMVSS 126 and the ESC's interventions."""
+    from rcp_gateway.algorithms.allocation import AllocationConfig
+    from rcp_gateway.lockstep.simulate import simulate
+    from rcp_gateway.wire.ids import WHEELS
+    vp = load_vehicle(point.vehicle)
+    veh = ControllerVehicleParams.from_toml(vp.source)
+    if veh.has_motors:
+        b = point.brake_weight if point.brake_weight is not None else 0.3
+        m = point.motor_weight if point.motor_weight is not None else 0.1
+        opts = {"blending_config": BlendingConfig(dynamic=point.dynamic, fixed_brake_weight=b, fixed_motor_weight=m)}
+    elif point.dynamic:
+        opts = {}
+    else:        # brakes only, fixed: the brake weight held at one value
+        b = point.brake_weight if point.brake_weight is not None else 0.3
+        opts = {"allocation_config": AllocationConfig(brake_weight_calm=b, brake_weight_urgent=b)}
+    t0 = time.perf_counter()
+    r = simulate("sine-with-dwell", point.algorithm, vehicle=point.vehicle,
+                 maneuver_params={"amplitude_deg": amplitude_deg, "speed_kph": speed_kph},
+                 controller_options=opts)
+    tr, ev = r.truth, r.evaluation
+    sc = ev["sae_criteria"]
+    dt = float(tr["t"][1] - tr["t"][0])
+    gains = veh.torque_per_bar
+    brake = sum(float(np.sum(tr[f"wheel_pressure_{w}_bar"])) * g for w, g in zip(WHEELS, gains)) * dt
+    motor = sum(float(np.sum(np.abs(tr[f"em_torque_{w}"]))) for w in WHEELS) * dt if vp.motors is not None else 0.0
+    d = r.to_dict()
+    return {"label": point.label, "vehicle": point.vehicle, "algorithm": point.algorithm,
+            "dynamic": point.dynamic, "brake_weight": point.brake_weight, "motor_weight": point.motor_weight,
+            "interventions": d["interventions"], "intervention_episodes": d["intervention_episodes"],
+            "fmvss126_pass": ev["fmvss126"]["pass"], "peak_yaw_rate_dps": d["peak_yaw_rate_dps"],
+            "yaw_rate_rmse_dps": sc["yaw_rate_rmse_dps"], "sideslip_rms_deg": sc["sideslip_rms_deg"],
+            "final_speed_kmh": float(tr["speed"][-1]) * 3.6, "speed_loss_kmh": sc["speed_loss_kmh"],
+            "em_energy_kj": sc["em_energy_kj"], "em_recuperated_kj": sc["em_recuperated_kj"],
+            "em_consumed_kj": sc["em_consumed_kj"],
+            "tyre_energy_dissipation_kj": sc["tyre_energy_dissipation_kj"],
+            "brake_torque_integral_knms": 1e-3 * brake, "motor_torque_integral_knms": 1e-3 * motor,
+            "wall_s": time.perf_counter() - t0}
+
+
+def esc_points(best: dict | None = None) -> list[EscPoint]:
+    """The ESC loop's points: dynamic weights, the dynamic's calm end held fixed, the direct
+    loop's best fixed point (if given), and brakes only fixed and dynamic."""
+    pts = [EscPoint("ESC dynamic", "suv-in-wheel-motors", True),
+           EscPoint("ESC fixed b=0.5 m=0.1", "suv-in-wheel-motors", False, 0.5, 0.1)]
+    if best is not None and (best["brake_weight"], best["motor_weight"]) != (0.5, 0.1):
+        pts.append(EscPoint(f"ESC fixed b={best['brake_weight']:g} m={best['motor_weight']:g}",
+                            "suv-in-wheel-motors", False, best["brake_weight"], best["motor_weight"]))
+    pts += [EscPoint("ESC brakes only, fixed b=0.3", "suv-thesis", False, 0.3),
+            EscPoint("ESC brakes only, dynamic", "suv-thesis", True)]
+    return pts
+
+
 def _complex(rows: list[dict]) -> None:
     """The complex criterion of every row, normalised by the grid's means (our weights)."""
     mean = {k: float(np.mean([abs(r[k]) for r in rows])) or 1.0
@@ -126,7 +197,8 @@ def _complex(rows: list[dict]) -> None:
         r["complex_criterion"] = SAFETY_WEIGHT * safety + ENERGY_WEIGHT * energy
 
 
-def allocation_study(grid=GRID, amplitude_deg: float = 150.0, progress=lambda line: None) -> dict:
+def allocation_study(grid=GRID, amplitude_deg: float = 150.0, progress=lambda line: None,
+                     esc: bool = True) -> dict:
     motor_pts = [Point(f"fixed b={b:g} m={m:g}", "suv-in-wheel-motors", False, b, m) for b in grid for m in grid]
     pts = motor_pts + [Point("dynamic", "suv-in-wheel-motors", True),
                        Point("brakes only, fixed b=0.3", "suv-thesis", False, 0.3, None),
@@ -139,7 +211,12 @@ def allocation_study(grid=GRID, amplitude_deg: float = 150.0, progress=lambda li
     _complex(fixed)
     best = min(fixed, key=lambda r: r["complex_criterion"])
     dyn = next(r for r in rows if r["label"] == "dynamic")
-    return {"maneuver": {"name": "sine-with-dwell", "speed_kph": 80.0, "amplitude_deg": amplitude_deg},
+    esc_rows = []
+    for p in (esc_points(best) if esc else ()):
+        esc_rows.append(esc_point(p, amplitude_deg))
+        e = esc_rows[-1]
+        progress(f"{p.label}: {e['interventions']} interventions, FMVSS 126 {'pass' if e['fmvss126_pass'] else 'FAIL'}")
+    return {"esc_loop": esc_rows,"maneuver": {"name": "sine-with-dwell", "speed_kph": 80.0, "amplitude_deg": amplitude_deg},
             "k_p": K_P, "ts": TS, "rows": rows, "best_fixed": best, "dynamic": dyn,
             "brakes_only": [r for r in rows if r["vehicle"] == "suv-thesis"], "paper": PAPER,
             "complex_weights": {"safety": SAFETY_WEIGHT, "energy": ENERGY_WEIGHT}}
@@ -150,6 +227,10 @@ COLUMNS = (("yaw_rate_rmse_dps", "RMSE r deg/s", "{:.2f}"), ("sideslip_rms_deg",
            ("tyre_energy_dissipation_kj", "E_tyre kJ", "{:.1f}"),
            ("brake_torque_integral_knms", "brake kN m s", "{:.2f}"),
            ("motor_torque_integral_knms", "|motor| kN m s", "{:.2f}"))
+
+
+ESC_COLUMNS = (("interventions", "interventions", "{:d}"), ("fmvss126_pass", "FMVSS 126", "{}"),
+               ("peak_yaw_rate_dps", "peak r deg/s", "{:.1f}")) + COLUMNS
 
 
 def format_study(out: dict) -> str:
@@ -166,4 +247,9 @@ def format_study(out: dict) -> str:
                     ("paper var#1 best fixed", out["paper"]["best_fixed"]),
                     ("paper var#4 dynamic", out["paper"]["dynamic"])):
         lines.append(f"{name:<28}" + "".join(f"{fmt(r.get(c[0]), c[2]):>16}" for c in COLUMNS[:5]))
+    if out.get("esc_loop"):
+        lines += ["", "the project's ESC loop (gateway + plant in lockstep, yaw-rate ESC):",
+                  f"{'point':<32}" + "".join(f"{c[1]:>16}" for c in ESC_COLUMNS)]
+        for r in out["esc_loop"]:
+            lines.append(f"{r['label']:<32}" + "".join(f"{fmt(r[c[0]], c[2]):>16}" for c in ESC_COLUMNS))
     return "\n".join(lines)
