@@ -53,6 +53,7 @@ from typing import Iterator
 
 import can
 from can.io import blf as _blf
+from rcp_gateway.logs.mdf import have_asammdf, python_can_mf4
 
 TEXT_FORMATS = (".log", ".asc", ".trc", ".csv")
 BINARY_FORMATS = (".blf", ".mf4", ".db")
@@ -161,11 +162,9 @@ class LogRead:
         self._where_line: int | None = None
         self._iterated = False
         if self.format == ".mf4":
-            try:
-                import asammdf  # noqa: F401
-            except ImportError:
+            if not have_asammdf():
                 raise LogError(f"{path}: reading .mf4 needs the asammdf package "
-                               f"(pip install asammdf), which is not installed") from None
+                               f"(pip install asammdf), which is not installed")
         if self.format == ".blf" and self.size:
             with open(path, "rb") as f:
                 head = f.read(_blf.FILE_HEADER_STRUCT.size)
@@ -419,7 +418,7 @@ class LogRead:
     def _other_messages(self) -> Iterator[can.Message]:
         if self.size == 0:
             return
-        cls = can.MF4Reader if self.format == ".mf4" else can.SqliteReader
+        cls = python_can_mf4().MF4Reader if self.format == ".mf4" else can.SqliteReader
         try:
             reader = cls(str(self.path))
         except Exception as err:  # noqa: BLE001 - any reader failure is one line

@@ -279,7 +279,8 @@ def write_mf4(source, path, first_timestamp: float | None = None) -> int:
     writer takes the wall clock at its creation, which puts a simulated run's frames at times
     like -1.8e9 s in an MDF viewer)."""
     from datetime import datetime, timezone
-    from can.io.mf4 import MF4Writer
+    from rcp_gateway.logs.mdf import python_can_mf4
+    MF4Writer = python_can_mf4().MF4Writer
     from rcp_gateway.logs.reader import read_log
     writer = MF4Writer(str(path))
     n = 0
