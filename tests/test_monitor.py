@@ -245,9 +245,11 @@ def test_monitor_log_replays_into_the_view(run, tmp_path, capsys):
 
 def test_one_line_errors(run, monkeypatch, capsys):
     # textual missing (the optional extra): one line with the fix, before any bus is opened
-    monkeypatch.setitem(sys.modules, "textual", None)
+    # (every textual module hidden: an earlier test may have imported textual.app already)
+    for name in [n for n in sys.modules if n == "textual" or n.startswith("textual.")] + ["textual"]:
+        monkeypatch.setitem(sys.modules, name, None)
     monkeypatch.delitem(sys.modules, "rcp_gateway.monitor.app", raising=False)
-    assert cli.main(["monitor", "--log", str(run["log"])]) == 2
+    assert cli.main(["monitor", "--log", str(run["log"]), "--duration", "5"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "pip install 'rcp-gateway[monitor]'" in err and "--plain" in err
     # no such bus / not a bus name / a missing file: one line each
