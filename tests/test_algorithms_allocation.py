@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -59,8 +60,9 @@ def test_feasible_demand_is_met(mz, delta, steer_state, err):
        fz=st.one_of(st.none(), st.tuples(*[st.floats(0.0, 9000.0)] * 4)),
        fy=st.tuples(*[st.floats(-8000.0, 8000.0)] * 4), method=st.sampled_from(["qp", "rule"]))
 def test_bounds_and_rate_limits_never_violated(mz, delta, steer_state, last, fz, fy, method):
-    cfg = AllocationConfig(method=method)
-    alloc = ControlAllocator(VEHICLE, cfg)
+    alloc = ControlAllocator(VEHICLE, AllocationConfig(method=method))
+    cfg = alloc.cfg                 # the rates: the vehicle file's HCU model
+    assert (cfg.build_rate_bar_per_s, cfg.release_rate_bar_per_s) == (300.0, 600.0)   # suv_thesis.toml [hcu]
     res = alloc.allocate(mz, delta, last, DT, steer_state, normal_force=fz,
                          lateral_force=fy if fz is not None else None)
     p = np.array(res.pressure_bar)
@@ -156,3 +158,65 @@ def test_lateral_demand_changes_front_use():
 def test_unknown_method_rejected():
     with pytest.raises(ValueError):
         ControlAllocator(VEHICLE, AllocationConfig(method="magic"))
+
+
+def _vehicle_with(**hcu):
+    import tomllib
+    from importlib import resources
+    data = tomllib.loads((resources.files("sim_plant.vehicles") / "suv_thesis.toml").read_text())
+    data["hcu"].update(hcu)
+    return ControllerVehicleParams.from_mapping(data, "edited suv_thesis.toml")
+
+
+def test_rate_limits_are_the_vehicle_files_hcu_model():
+    """Not constants of the allocation: another [hcu] gives other bounds; a calibration value
+    (XCP) still overrides; a vehicle without [hcu] rates is refused with its name."""
+    fast = ControlAllocator(_vehicle_with(build_rate_bar_per_s=1200.0, release_rate_bar_per_s=900.0))
+    assert (fast.cfg.build_rate_bar_per_s, fast.cfg.release_rate_bar_per_s) == (1200.0, 900.0)
+    lo, up = fast.bounds((10.0,) * 4, DT, SteerState.NEUTRAL)
+    assert np.allclose(up, 10.0 + 1200.0 * DT) and np.allclose(lo, 10.0 - 900.0 * DT)
+    compact = ControllerVehicleParams.from_toml(
+        __import__("sim_plant.params", fromlist=["x"]).load_vehicle("compact-brake-blending").source)
+    assert ControlAllocator(compact).cfg.build_rate_bar_per_s == 150.0
+    assert ControlAllocator(VEHICLE, AllocationConfig(build_rate_bar_per_s=50.0)).cfg.build_rate_bar_per_s == 50.0
+    with pytest.raises(ValueError, match="build_rate_bar_per_s"):
+        _vehicle_with(build_rate_bar_per_s=-1.0)
+
+
+def test_the_esc_releases_at_the_hcu_models_rate():
+    from rcp_gateway.algorithms import make_controller
+    c = make_controller("yaw-rate", _vehicle_with(release_rate_bar_per_s=900.0))
+    assert c.allocator.cfg.release_rate_bar_per_s == 900.0
+    c.retune(allocation=AllocationConfig())          # a fresh config: the HCU model's rates again
+    assert c.allocator.cfg.release_rate_bar_per_s == 900.0
+
+
+def test_tyre_utilisation_weights_spare_the_working_tyre_and_the_schedule_acts():
+    """Brakes only, the weights still mean something: a wheel whose tyre already works hard
+    costs more (calm), and the SAE's dynamic schedule changes the split with the error."""
+    fz = (5000.0, 5000.0, 4000.0, 4000.0)
+    fy = (4000.0, 500.0, 500.0, 500.0)          # the front-left tyre at 80 % of its grip
+    # the brake weight's level held at 0.5 (calm = urgent) so that only the utilisation's
+    # share moves with the error (a lower level is a looser problem for osqp: its split then
+    # depends on the solver's tolerance as much as on the weights)
+    cfg = replace(FAST, brake_weight_urgent=0.5)
+    alloc = ControlAllocator(VEHICLE, cfg)
+    util = alloc.utilisation((0.0,) * 4, fz, fy)
+    assert util[FL] == pytest.approx(0.8) and util[FR] == pytest.approx(0.1)
+
+    def split(config, err):
+        # counter-clockwise demand on straight wheels: the left wheels (FL, RL) give it
+        p = ControlAllocator(VEHICLE, config).allocate(1500.0, 0.0, (0.0,) * 4, DT, SteerState.NEUTRAL,
+                                                       yaw_rate_error=err, normal_force=fz,
+                                                       lateral_force=fy).pressure_bar
+        assert p[FR] == p[RR] == 0.0
+        return p[FL] / (p[FL] + p[RL])
+    calm, urgent = split(cfg, 0.0), split(cfg, 1.0)
+    uniform = split(replace(cfg, utilisation_weight=0.0), 0.0)
+    fixed = split(replace(cfg, dynamic=False, fixed_brake_weight=0.5), 1.0)
+    print({"calm": calm, "urgent": urgent, "uniform": uniform, "fixed": fixed})
+    assert calm < uniform - 0.1                 # calm: the working tyre spared
+    assert urgent == pytest.approx(uniform, abs=0.02)   # urgent: utilisation counts no more
+    assert fixed == pytest.approx(calm, abs=0.02)       # fixed: the error changes nothing
+    # without the loads nothing is known: no utilisation term
+    assert alloc.utilisation((50.0,) * 4, None, None) == [0.0] * 4

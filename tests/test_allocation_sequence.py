@@ -6,7 +6,8 @@ and every field of every result is hashed, in chunks. The digests were recorded 
 allocation as it was before the speed-up (commit 50355d8) with `python
 tests/test_allocation_sequence.py --record`; a mismatch names the first chunk that
 differs. The allocation is a pure function of its call sequence, so any change of a bit
-in a pressure shows here, before it shows in a golden run.
+in a pressure shows here, before it shows in a golden run. (Since issue 16 it runs with the
+tyre-utilisation weights off: with them on, the weights are meant to differ.)
 """
 from __future__ import annotations
 
@@ -58,7 +59,12 @@ def _pack(res) -> bytes:
 
 
 def digests(method: str, seed: int) -> list[str]:
-    alloc = ControlAllocator(ControllerVehicleParams.from_toml(RECORDED_VEHICLE), AllocationConfig(method=method))
+    # utilisation_weight 0: the weights as they were recorded (one brake weight for all four
+    # wheels); the tyre-utilisation term (issue 16) is the one change on purpose since, tested
+    # in test_algorithms_allocation.py. The rates are the rigid car's [hcu], 300 / 600 bar/s,
+    # the constants the digests were recorded with.
+    alloc = ControlAllocator(ControllerVehicleParams.from_toml(RECORDED_VEHICLE),
+                             AllocationConfig(method=method, utilisation_weight=0.0))
     last = (0.0,) * 4
     out, h = [], hashlib.sha256()
     for k, mz, steer, dt, st, err, fz, fy, fx_dem, fy_dem in _calls(seed):

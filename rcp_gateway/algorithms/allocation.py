@@ -6,7 +6,11 @@ Weighted least squares of SAE 2013-01-0712 eq. 19, solved with OSQP:
 
 x are the wheel pressures scaled by the maximum pressure (x = p / p_max, 0..1),
 B the control effectiveness (eq. 15) of a brake pressure on [Fx, Fy, Mz], v the demand.
-Bounds (eq. 20-21): 0 and p_max, the pressure rate limits around the last command, and
+W_u per wheel: the SAE's dynamic brake weight (falling with the yaw-rate error) times a
+term that grows with the wheel's tyre utilisation, whose share falls with the error too
+(calm: spare the tyres that already work hardest; urgent: take the moment where it is).
+Bounds (eq. 20-21): 0 and p_max, the pressure rate limits of the vehicle file's HCU model
+([hcu] build/release rates) around the last command, and
 the tyre's remaining longitudinal capacity (friction circle from the measured Fz and Fy,
 when the hub-bearing sensors are on the bus). The problem is set up once; each cycle
 updates q, l, u and the Hessian values (same sparsity) and warm-starts from the last
@@ -18,7 +22,7 @@ pressure only retards its wheel (p >= 0): braking a left wheel turns the car lef
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -36,8 +40,10 @@ _OVERSTEER, _UNDERSTEER = SteerState.OVERSTEER, SteerState.UNDERSTEER
 @dataclass(frozen=True)
 class AllocationConfig:
     method: str = "qp"                 # "qp" (WLS with osqp) or "rule" (single wheel baseline)
-    build_rate_bar_per_s: float = 300.0    # our choice: the HCU's pump build-up (ref. sec. 4: 100-300)
-    release_rate_bar_per_s: float = 600.0  # our choice: outlet-valve release, faster than build
+    # pressure rate limits, bar/s: None = the vehicle file's HCU model ([hcu] build_rate_bar_per_s,
+    # release_rate_bar_per_s), resolved by ControlAllocator; a number overrides it (calibration)
+    build_rate_bar_per_s: float | None = None
+    release_rate_bar_per_s: float | None = None
     zeta: float = 0.1                  # SAE 2013-01-0712: weight of the actuation term
     weight_fx: float = 1e-9            # SAE: longitudinal demand ignored
     weight_fy: float = 1.0             # SAE: W_v = diag(1e-9, 1, 1); applied only if a lateral demand is given
@@ -47,6 +53,13 @@ class AllocationConfig:
     brake_weight_calm: float = 0.5     # SAE dynamic weight: W_u at zero yaw-rate error ...
     brake_weight_urgent: float = 0.1   # ... falling linearly to this ...
     weight_full_error: float = math.radians(10.0)  # ... at this |yaw-rate error| (our choice)
+    # W_u of a wheel x (1 + utilisation_weight x share x its tyre's utilisation), share 1 at zero
+    # yaw-rate error falling to 0 at weight_full_error (our choice, the issue's "weights from each
+    # tyre's utilisation"): utilisation = |(Fx, Fy)| / (mu Fz) from the wheel's last brake force,
+    # its side force and its normal load (0 where the loads are not known)
+    utilisation_weight: float = 2.0
+    dynamic: bool = True               # False: fixed_brake_weight and the full utilisation share held
+    fixed_brake_weight: float = 0.3
     understeer_front_factor: float = 2.0  # understeer: prefer the inner rear (ESC practice)
     rear_in_oversteer: bool = False    # oversteer: rear brakes would cut rear grip further
     friction: float = 1.0              # mu for the tyre bound (same assumption as the reference)
@@ -113,7 +126,7 @@ class ControlAllocator:
 
     def __init__(self, vehicle: ControllerVehicleParams, config: AllocationConfig | None = None):
         self.vehicle = vehicle
-        self.cfg = config or AllocationConfig()
+        self.cfg = self.resolved(config or AllocationConfig())
         if self.cfg.method not in ("qp", "rule"):
             raise ValueError(f"allocation method {self.cfg.method!r}: use 'qp' or 'rule'")
         self.p_max = vehicle.max_pressure_bar
@@ -135,6 +148,18 @@ class ControlAllocator:
                                   cfg.weight_mz / cfg.moment_norm])
                     for fy, w in ((False, 0.0), (True, cfg.weight_fy))}
         self._gains = vehicle.torque_per_bar
+
+    def resolved(self, cfg: AllocationConfig) -> AllocationConfig:
+        """cfg with the rate limits the vehicle's HCU model gives wherever cfg leaves them None."""
+        if cfg.build_rate_bar_per_s is not None and cfg.release_rate_bar_per_s is not None:
+            return cfg
+        v = self.vehicle
+        build = cfg.build_rate_bar_per_s if cfg.build_rate_bar_per_s is not None else v.build_rate_bar_per_s
+        release = cfg.release_rate_bar_per_s if cfg.release_rate_bar_per_s is not None else v.release_rate_bar_per_s
+        if not (build > 0 and release > 0):       # also NaN: a vehicle built without [hcu]
+            raise ValueError(f"{v.source or 'vehicle'}: no [hcu] build/release rates for the allocation's "
+                             f"rate limits (got {build!r}, {release!r})")
+        return replace(cfg, build_rate_bar_per_s=build, release_rate_bar_per_s=release)
 
     def reset(self) -> None:
         """Forget the warm start (and OSQP's adapted rho): the next solve starts cold, so a
@@ -217,8 +242,32 @@ class ControlAllocator:
 
     def brake_weight(self, yaw_rate_error: float) -> float:
         cfg = self.cfg
+        if not cfg.dynamic:
+            return cfg.fixed_brake_weight
         k = min(abs(yaw_rate_error) / cfg.weight_full_error, 1.0) if cfg.weight_full_error > 0 else 1.0
         return cfg.brake_weight_calm + (cfg.brake_weight_urgent - cfg.brake_weight_calm) * k
+
+    def utilisation_share(self, yaw_rate_error: float) -> float:
+        """How much the tyres' utilisation counts in W_u: 1 calm, 0 at the urgent error."""
+        cfg = self.cfg
+        if not cfg.dynamic:
+            return 1.0
+        k = min(abs(yaw_rate_error) / cfg.weight_full_error, 1.0) if cfg.weight_full_error > 0 else 1.0
+        return 1.0 - k
+
+    def utilisation(self, last_pressure_bar, normal_force, lateral_force) -> list[float]:
+        """Each tyre's utilisation 0..1: |(Fx, Fy)| / (mu Fz), Fx the wheel's last brake force,
+        Fy its side force in use; 0 everywhere without normal loads (nothing known)."""
+        if normal_force is None:
+            return [0.0] * 4
+        mu, r = self.cfg.friction, self.vehicle.rolling_radius
+        out = []
+        for i, (fz, gain, p) in enumerate(zip(normal_force, self._gains, last_pressure_bar)):
+            fx = gain * float(p) / r
+            fy = lateral_force[i] if lateral_force is not None else 0.0
+            grip = mu * fz
+            out.append(min(math.hypot(fx, fy) / grip, 1.0) if grip > 0.0 else 1.0)
+        return out
 
     # -- allocation -----------------------------------------------------------
     def allocate(self, yaw_moment_demand: float, steer_angle: float,
@@ -240,27 +289,29 @@ class ControlAllocator:
         elif self.cfg.method == "rule":
             p, status, iters = self._rule(yaw_moment_demand, B, np.array(lo), np.array(up), steer_state), "rule", 0
         else:
+            util = self.utilisation(last_pressure_bar, normal_force, lateral_force)
             p, status, iters = self._qp(yaw_moment_demand, B, lo, up, yaw_rate_error, steer_state,
-                                        longitudinal_demand, lateral_demand)
+                                        longitudinal_demand, lateral_demand, util)
         realised = (B @ p).tolist()
         return AllocationResult(tuple(p.tolist()), realised[2], realised[0], tuple(lo), tuple(up),
                                 status, iters)
 
-    def _qp(self, mz, B, lo, up, yaw_rate_error, steer_state, fx_dem, fy_dem):
+    def _qp(self, mz, B, lo, up, yaw_rate_error, steer_state, fx_dem, fy_dem, util=(0.0,) * 4):
         cfg = self.cfg
         pm = self.p_max
         wv = self._wv[fy_dem is not None]
         demand = np.array([0.0 if fx_dem is None else fx_dem, 0.0 if fy_dem is None else fy_dem, mz])
         WB = wv[:, None] * (B * pm)                       # effect per unit scaled pressure, weighted
         wb = self.brake_weight(yaw_rate_error)
-        wf = wb * cfg.understeer_front_factor if steer_state == _UNDERSTEER else wb
+        ku = cfg.utilisation_weight * self.utilisation_share(yaw_rate_error)
+        front = cfg.understeer_front_factor if steer_state == _UNDERSTEER else 1.0
+        w = [wb * (1.0 + ku * u) * (front if i < 2 else 1.0) for i, u in enumerate(util)]
         # H = 2 (WB' WB + zeta diag(wu^2)), upper triangle. numpy (BLAS) for the products, as
         # before: a sum in another order or without FMA differs in the last bit, and so would
         # every pressure after it. The diagonal term is added to the diagonal only (off it,
         # the old full-matrix sum added +0.0 to a nonzero entry: nothing).
         Px = (WB.T @ WB)[self._rows, self._cols]
-        Px[self._diag] += np.array([cfg.zeta * (wf * wf), cfg.zeta * (wf * wf),
-                                    cfg.zeta * (wb * wb), cfg.zeta * (wb * wb)])
+        Px[self._diag] += np.array([cfg.zeta * (x * x) for x in w])
         Px *= 2.0
         q = -2.0 * WB.T @ (wv * demand)
         if self._solver is None:

@@ -224,7 +224,8 @@ class _EscBase:
                 part.cfg = replace(part.cfg, friction=gains.friction)
             self._setup_law()
         acfg = allocation if allocation is not None else self.allocator.cfg
-        self.allocator.cfg = replace(acfg, method=self.allocator.cfg.method, friction=self.gains.friction)
+        self.allocator.cfg = self.allocator.resolved(
+            replace(acfg, method=self.allocator.cfg.method, friction=self.gains.friction))
 
     def _on_entry_or_exit(self) -> None:
         """Called when an intervention starts or ends (integral reset)."""

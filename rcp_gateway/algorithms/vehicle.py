@@ -121,6 +121,9 @@ class ControllerVehicleParams:
     source: str = ""
     # the actuators' models ([hcu] + [brakes], [motors]): the allocation's bounds and rates
     actuators: tuple[ActuatorModel, ...] = ()
+    # the HCU's pressure rate limits ([hcu]), bar/s: the brakes-only allocation's rate bounds
+    build_rate_bar_per_s: float = math.nan
+    release_rate_bar_per_s: float = math.nan
 
     @property
     def has_motors(self) -> bool:
@@ -177,4 +180,7 @@ class ControllerVehicleParams:
                                    + ", ".join(missing))
         if not 0 < values["cg_to_front_axle"] < values["wheelbase"]:
             raise VehicleFileError(f"{source}: [body] cg_to_front_axle must lie inside the wheelbase")
-        return cls(**values, source=source, actuators=actuator_models(data, source))
+        actuators = actuator_models(data, source)      # checks [hcu]'s rates too
+        return cls(**values, source=source, actuators=actuators,
+                   build_rate_bar_per_s=float(data["hcu"]["build_rate_bar_per_s"]),
+                   release_rate_bar_per_s=float(data["hcu"]["release_rate_bar_per_s"]))

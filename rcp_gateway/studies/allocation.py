@@ -146,7 +146,7 @@ def esc_point(point: EscPoint, amplitude_deg: float = 150.0, speed_kph: float = 
         opts = {}
     else:        # brakes only, fixed: the brake weight held at one value
         b = point.brake_weight if point.brake_weight is not None else 0.3
-        opts = {"allocation_config": AllocationConfig(brake_weight_calm=b, brake_weight_urgent=b)}
+        opts = {"allocation_config": AllocationConfig(dynamic=False, fixed_brake_weight=b)}
     t0 = time.perf_counter()
     r = simulate("sine-with-dwell", point.algorithm, vehicle=point.vehicle,
                  maneuver_params={"amplitude_deg": amplitude_deg, "speed_kph": speed_kph},

@@ -69,8 +69,11 @@ DECLARED: dict[str, tuple[str, float, float, str]] = {
     "force_sensor_lag": ("s", 0.0, 1.0, "hub-bearing response as a first-order lag"),
     "force_exit_fraction": ("-", 0.0, 1.0, "force exit band share of the entry band"),
     # allocation (AllocationConfig)
-    "build_rate_bar_per_s": ("bar/s", 0.0, 2000.0, "pressure build rate limit"),
-    "release_rate_bar_per_s": ("bar/s", 1.0, 5000.0, "pressure release rate limit"),
+    "build_rate_bar_per_s": ("bar/s", 0.0, 2000.0, "pressure build rate limit (default: the HCU model's)"),
+    "release_rate_bar_per_s": ("bar/s", 1.0, 5000.0, "pressure release rate limit (default: the HCU model's)"),
+    "utilisation_weight": ("-", 0.0, 100.0, "W_u growth with the tyre's utilisation"),
+    "fixed_brake_weight": ("-", 0.0, 10.0, "W_u when the weights are fixed (dynamic 0)"),
+    "dynamic": ("-", 0.0, 1.0, "1: SAE dynamic weight schedule, 0: fixed"),
     "zeta": ("-", 0.0, 100.0, "weight of the actuation term"),
     "weight_fx": ("-", 0.0, 1000.0, "W_v weight of the Fx error"),
     "weight_fy": ("-", 0.0, 1000.0, "W_v weight of the Fy error"),
