@@ -40,7 +40,7 @@ class FrameLoad:
 
 def bus_budget(codec: Codec, motors: bool = True) -> list[FrameLoad]:
     """Every DBC frame at its cycle time. motors=False: without the electric machines' frames
-    (0x3A1, 0x120), the bus of a car without [motors] (the gateway sends no 0x3A1 yet)."""
+    (0x3A1, 0x120), the bus of a car without [motors] (its gateway sends no 0x3A1)."""
     skip = () if motors else (MOTOR_COMMAND_FRAME, MOTOR_STATUS_FRAME)
     rows = []
     for message in codec.db.messages:
