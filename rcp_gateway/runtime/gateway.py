@@ -4,11 +4,12 @@ Each cycle drains what arrived and hands every message to its one input source
 (`inputs.sources.InputSource`: our own bus by default, `NativeSource`, whose decoder is the
 codec; a foreign car's bus through a signal map), the one decode path into the gateway, builds the controllers' inputs from the
 sensor snapshot, steps the active controller (and any shadow controllers, which
-command nothing), and sends 0x3A0 and the status frame. The loop does not know the
+command nothing), and sends 0x3A0 (with 0x3A1, the machines' torque targets, on a car
+with electric machines) and the status frame. The loop does not know the
 transport (any python-can bus) nor the clock (real or lockstep): both are handed in.
 
 Safe state (documented in docs/reliability.md): Control Mode passive, all target
-pressures zero. It is commanded whenever an input the active controller needs is
+pressures zero (and zero machine torque). It is commanded whenever an input the active controller needs is
 stale, when the controller reports a fault, raises, or returns a command outside its
 limits. Nothing here lets an exception out of a cycle.
 """
