@@ -112,43 +112,13 @@ def thesis_value(thesis: dict, label: str, algorithm: str):
     return None
 
 
-def plot_runs(results: dict, path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
-    colors = {"none": "tab:gray", "yaw-rate": "tab:blue", "lateral-force": "tab:red", "combined": "tab:green"}
-    for name, r in results.items():
-        tr, gw = r.truth, r.gateway
-        c = colors.get(name)
-        axes[0].plot(tr["t"], np.degrees(tr["steering_wheel_angle"]), color=c, label=name)
-        axes[1].plot(tr["t"], np.degrees(tr["yaw_rate"]), color=c, label=f"{name}")
-        if "yaw_rate_ref" in gw and name != "none":
-            axes[1].plot(gw["t"], np.degrees(gw["yaw_rate_ref"]), color=c, ls=":", lw=1, label=f"{name} reference")
-        front = tr["lateral_force_fl"] + tr["lateral_force_fr"]
-        rear = tr["lateral_force_rl"] + tr["lateral_force_rr"]
-        axes[2].plot(tr["t"], front / 1e3, color=c, label=f"{name} front axle")
-        axes[2].plot(tr["t"], rear / 1e3, color=c, ls="--", label=f"{name} rear axle")
-        if name != "none":
-            for w, ls in zip(WHEELS, ("-", "--", "-.", ":")):
-                axes[3].plot(tr["t"], tr[f"wheel_pressure_{w}_bar"], color=c, ls=ls, label=f"{name} {w.upper()}")
-            for ep in r.interventions[name]["episodes"]:
-                axes[3].axvspan(ep["start"], ep["end"], color=c, alpha=0.08)
-    axes[0].set_ylabel("steering wheel [deg]")
-    axes[1].set_ylabel("yaw rate [deg/s]")
-    axes[2].set_ylabel("lateral force [kN]\n(wheel frame, sum)")
-    axes[3].set_ylabel("wheel pressure [bar]")
-    axes[3].set_xlabel("time [s]")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=3, loc="upper right")
-    axes[0].set_title("Sine with Dwell, lockstep closed loop (sim_plant SUV)")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+def plot_runs(results: dict, path: Path, title: str | None = None) -> Path:
+    """The time histories of runs of one maneuver (rcp_gateway.lockstep.run_plots)."""
+    from rcp_gateway.lockstep.run_plots import plot_runs as _plot, run_title
+    if title is None:
+        r = next(iter(results.values()))
+        title = run_title(r.maneuver, r.maneuver_params, r.seed, None, vehicle_recorded=False)
+    return _plot(results, path, title)
 
 
 DEMO_AMPLITUDES = ("6.5x", "270")   # FMVSS 126's amplitude on this car, and the thesis' 270 deg
@@ -179,7 +149,11 @@ def demo(out_dir: Path = Path("out"), amplitudes=DEMO_AMPLITUDES, seed: int = 0,
         summary[label] = {"amplitude": amp, **{n: r.to_dict() for n, r in results.items()}}
         if plot:
             name = "demo.png" if k == 0 else f"demo-{label}.png"
-            print(f"wrote {plot_runs(results, out_dir / name)}")
+            from rcp_gateway.lockstep.run_plots import run_title
+            title = run_title("sine-with-dwell", {"amplitude_deg": amp["amplitude_deg"]}, seed, vehicle)
+            if "factor" in amp:
+                title += f"\n({describe_amplitude(amp)})"
+            print(f"wrote {plot_runs(results, out_dir / name, title + '; lockstep closed loop')}")
     (out_dir / "demo.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=float) + "\n")
     print(f"wrote {out_dir / 'demo.json'}")
     return every

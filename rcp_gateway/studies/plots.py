@@ -155,29 +155,25 @@ def plot_sweep_heatmap(data: dict, path, value: str = "sideslip_max_deg"):
     return _save(fig, path)
 
 
-def plot_run(run: dict, path):
-    """Time histories of one `simulate --json` run, re-run from its recorded inputs."""
+def rerun(run: dict):
+    """The closed loop of one `simulate --json` run again, from its recorded inputs (every run is
+    deterministic). The JSON does not name the vehicle: the default one (the title says so)."""
     from rcp_gateway.lockstep.simulate import simulate
-    plt = _plt()
-    res = simulate(run["maneuver"], run["algorithm"], seed=run.get("seed", 0),
-                   maneuver_params=run.get("maneuver_params") or {})
-    tr, gw = res.truth, res.gateway
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
-    axes[0, 0].plot(tr["t"], tr["steering_wheel_angle"] / DEG, "k")
-    axes[0, 0].set_title("steering wheel [deg]", fontsize=9)
-    axes[0, 1].plot(tr["t"], tr["yaw_rate"] / DEG, color=COLORS.get(run["algorithm"]))
-    axes[0, 1].set_title("yaw rate [deg/s]", fontsize=9)
-    axes[1, 0].plot(tr["t"], tr["sideslip"] / DEG, label="sideslip")
-    axes[1, 0].plot(tr["t"], tr["roll"] / DEG, label="roll")
-    axes[1, 0].legend(fontsize=7)
-    axes[1, 0].set_title("sideslip, roll [deg]", fontsize=9)
-    for w in WHEELS:
-        axes[1, 1].plot(gw["t"], gw[f"target_pressure_{w}_bar"], label=w)
-    axes[1, 1].legend(fontsize=7)
-    axes[1, 1].set_title("target pressures [bar]", fontsize=9)
-    for ax in axes.flat:
-        ax.grid(alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel("t [s]")
-    fig.tight_layout()
-    return _save(fig, path)
+    return simulate(run["maneuver"], run["algorithm"], shadows=tuple(run.get("shadows") or ()),
+                    seed=run.get("seed", 0), maneuver_params=run.get("maneuver_params") or {})
+
+
+def run_figure(run: dict, result=None):
+    """The figure of one `simulate --json` run (result: its re-run, made here if not given):
+    steering, yaw rate with its reference and the FMVSS 126 limits, sideslip, axle forces,
+    wheel pressures, and the intervention spans of the active algorithm and of each shadow."""
+    from rcp_gateway.lockstep.run_plots import run_title, runs_figure
+    res = result if result is not None else rerun(run)
+    title = run_title(run["maneuver"], run.get("maneuver_params"), run.get("seed", 0), run.get("vehicle"),
+                      vehicle_recorded="vehicle" in run)
+    return runs_figure({run["algorithm"]: res}, title + "; re-run of the JSON's inputs")
+
+
+def plot_run(run: dict, path, result=None):
+    """Time histories of one `simulate --json` run, re-run from its recorded inputs."""
+    return _save(run_figure(run, result), path)
