@@ -240,7 +240,7 @@ def test_report_of_a_run(tmp_path):
     assert cli.main(["simulate", "--algorithm", "yaw-rate", "--json", str(path)]) == 0
     assert cli.main(["report", str(path)]) == 0
     text = path.with_suffix(".html").read_text()
-    assert text.count("data:image/png;base64,") == 1 and "YRR@1.0 s" in text
+    assert text.count("data:image/png;base64,") == 1 and "yaw rate ratio at COS+1.0 s" in text
     bad = tmp_path / "x.json"
     bad.write_text("{}")
     assert cli.main(["report", str(bad)]) == 2

@@ -160,6 +160,11 @@ def runs_figure(results: Mapping, title: str):
             for w in WHEELS:
                 ax_p.plot(tr["t"], tr[f"wheel_pressure_{w}_bar"], color=WHEEL_COLORS[w], ls=ls, lw=1.2,
                           gid=f"pressure:{name}:{w}")
+        for other in r.interventions:      # a shadow's target pressures (it drives no wheel)
+            if other != name and f"{other}:target_pressure_fl_bar" in gw:
+                for w in WHEELS:
+                    ax_p.plot(gw["t"], gw[f"{other}:target_pressure_{w}_bar"], color=WHEEL_COLORS[w],
+                              ls=style.style[other], lw=1.0, alpha=0.8, gid=f"pressure:{other} (shadow target):{w}")
         fm = (r.evaluation or {}).get("fmvss126")
         if fm:
             fm_first = fm_first or fm
@@ -207,9 +212,11 @@ def runs_figure(results: Mapping, title: str):
                 bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     for ax in (ax_b, ax_f):
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
-    controlled = [n for n in names if n != "none"]
+    controlled = [(n, n) for n in names if n != "none"] + [
+        (f"{o} (shadow target)", o) for n, r in results.items() for o in r.interventions
+        if o != n and f"{o}:target_pressure_fl_bar" in r.gateway]
     ax_p.legend(handles=[Line2D([], [], color=WHEEL_COLORS[w], lw=2, label=w.upper()) for w in WHEELS]
-                + [Line2D([], [], color="k", ls=style.style[n], lw=1.2, label=n) for n in controlled],
+                + [Line2D([], [], color="k", ls=style.style[a], lw=1.2, label=lab) for lab, a in controlled],
                 fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0,
                 title="wheel (colour), algorithm (line)", title_fontsize=7)
     ax_sw.set_ylabel("steering wheel [deg]")

@@ -177,3 +177,39 @@ def run_figure(run: dict, result=None):
 def plot_run(run: dict, path, result=None):
     """Time histories of one `simulate --json` run, re-run from its recorded inputs."""
     return _save(run_figure(run, result), path)
+
+
+MAX_TIMELINE_LOGS = 12
+
+
+def plot_compare_timeline(data: dict, path):
+    """`compare --json`: per log (the first MAX_TIMELINE_LOGS), one row per algorithm with its
+    intervention spans, in s from the log's first cycle; not-applicable algorithms say so."""
+    from matplotlib.patches import Patch
+    from rcp_gateway.lockstep.run_plots import Style
+    plt = _plt()
+    logs = (data.get("logs") or [])[:MAX_TIMELINE_LOGS]
+    algs = list(data.get("algorithms") or [])
+    style = Style(algs)
+    fig, axes = plt.subplots(max(1, len(logs)), 1, figsize=(11, 0.6 + (0.35 * len(algs) + 0.5) * max(1, len(logs))),
+                             squeeze=False)
+    for ax, log in zip(axes[:, 0], logs):
+        t0 = float(log.get("start_s") or 0.0)
+        for k, a in enumerate(algs):
+            y = len(algs) - 1 - k
+            r = (log.get("algorithms") or {}).get(a) or {}
+            if r.get("applicable") is False:
+                ax.text(0.01, y, "not applicable", transform=ax.get_yaxis_transform(), fontsize=7, va="center")
+                continue
+            spans = [(e["start"] - t0, e["end"] - e["start"]) for e in r.get("episodes") or []]
+            ax.broken_barh(spans, (y - 0.38, 0.76), facecolors=style.color[a], alpha=0.75, gid=f"episode:{a}")
+        ax.set_yticks(range(len(algs)), list(reversed(algs)), fontsize=7)
+        ax.set_ylim(-0.6, len(algs) - 0.4)
+        ax.set_xlim(0, max(float(log.get("duration_s") or 0.0), 0.1))
+        ax.set_title(Path(str(log.get("path", ""))).name, fontsize=8)
+        ax.grid(True, axis="x", alpha=0.3)
+    axes[-1, 0].set_xlabel("time from the log's first cycle [s]")
+    axes[0, 0].legend(handles=[Patch(color=style.color[a], alpha=0.75, label=f"{a} intervening") for a in algs],
+                      fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    fig.tight_layout()
+    return _save(fig, path)
