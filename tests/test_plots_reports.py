@@ -273,3 +273,40 @@ def test_report_on_an_unknown_json_is_one_line(tmp_path, capsys):
     assert cli.main(["report", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "not the JSON of an rcp-gateway or sim-plant command" in err
+
+
+# --------------------------------------------------------------------------- --interactive
+
+def test_interactive_figure_holds_the_same_content(runs):
+    pytest.importorskip("plotly")
+    from rcp_gateway.lockstep.run_plots_interactive import runs_plotly
+    fig = runs_plotly(runs, run_title("sine-with-dwell", AMP, 0, "suv-thesis"))
+    names = [t.name for t in fig.data]
+    assert {"none", "yaw-rate", "lateral-force", "yaw-rate reference", "yaw-rate FL", "lateral-force RR",
+            "yaw-rate FMVSS limit 35 %", "yaw-rate FMVSS limit 20 %"} <= set(names)
+    tr = runs["yaw-rate"].truth
+    fm = metrics.fmvss126(tr["t"], tr["steering_wheel_angle"], tr["yaw_rate"], tr["lateral_accel"])
+    lim = next(t for t in fig.data if t.name == "yaw-rate FMVSS limit 35 %")
+    np.testing.assert_allclose(lim.x, [fm.cos_s + 1.0, fm.cos_s + 1.75])
+    np.testing.assert_allclose(lim.y, [0.35 * fm.first_peak_yaw_rate / metrics.DEG * -fm.initial_steer_direction] * 2)
+    xs = sorted({round(s.x0, 9) for s in fig.layout.shapes})
+    t_none = runs["none"].truth
+    fm0 = metrics.fmvss126(t_none["t"], t_none["steering_wheel_angle"], t_none["yaw_rate"], t_none["lateral_accel"])
+    np.testing.assert_allclose(xs, [fm0.bos_s, fm0.cos_s, fm0.cos_s + 1.0, fm0.cos_s + 1.75], atol=1e-9)
+    bars = next(t for t in fig.data if t.name.startswith("yaw-rate: "))
+    eps = runs["yaw-rate"].interventions["yaw-rate"]["episodes"]
+    assert bars.name == f"yaw-rate: {len(eps)} interventions"
+    assert [x for x in bars.x if x is not None] == [v for e in eps for v in (e["start"], e["end"])]
+    colours = {t.line.color for t in fig.data if t.name.endswith(" FL")}
+    assert colours == {"#9467bd"} and len({t.line.dash for t in fig.data if t.name.endswith(" FL")}) == 2
+
+
+def test_report_interactive_is_one_self_contained_page(outputs, tmp_path):
+    pytest.importorskip("plotly")
+    out = tmp_path / "i.html"
+    assert cli.main(["report", str(outputs / "simulate.json"), "--interactive", "--html", str(out)]) == 0
+    page = out.read_text()
+    assert "Plotly.newPlot" in page
+    outside = re.sub(r"<script[^>]*>.*?</script>", "", page, flags=re.S)    # plotly.js itself inlined
+    assert "<script" not in outside and "data:image/png" not in outside      # nothing fetched, no static plot
+    _no_raw_dict(outside)

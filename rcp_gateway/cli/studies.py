@@ -138,7 +138,7 @@ def cmd_worst_case(args) -> int:
 
 def cmd_report(args) -> int:
     from rcp_gateway.studies.report_html import write_report
-    out = write_report(args.input, args.html)
+    out = write_report(args.input, args.html, interactive=args.interactive)
     print(f"wrote {out}")
     return 0
 
@@ -242,7 +242,12 @@ def add_parsers(sub) -> None:
     w.add_argument("--plot", type=Path, help="write a PNG: the worst inputs and the responses")
     w.set_defaults(func=cmd_worst_case)
 
-    r = sub.add_parser("report", help="a self-contained HTML report of a run, sweep or study JSON")
-    r.add_argument("input", type=Path, help="JSON of simulate, sweep, study delay or worst-case")
+    r = sub.add_parser("report", help="a self-contained HTML report of any JSON the tool writes")
+    r.add_argument("input", type=Path, help="JSON of simulate, demo, compare, sweep, a study, worst-case, bus-budget, "
+                                            "replay, map-check, run, a recording's sidecar, sim-plant run/characterize")
     r.add_argument("--html", type=Path, help="output file (default: the input with .html)")
+    r.add_argument("--interactive", action="store_true",
+                   help="time histories of simulate/demo JSON as zoomable plotly figures with one hover for every "
+                        "trace (still one self-contained file, ~5 MB: plotly.js inlined); needs the extra "
+                        "'interactive' (plotly)")
     r.set_defaults(func=cmd_report)

@@ -181,7 +181,20 @@ def _episodes_table(named: dict) -> str:
     return _table(rows, ["algorithm", "start_s", "end_s", "duration_s", "wheels", "peak_pressure_bar"])
 
 
-def _run_page(data: dict) -> list[str]:
+class _Interactive:
+    """--interactive: time histories as plotly figures; plotly.js inlined once per page."""
+
+    def __init__(self):
+        self.js_included = False
+
+    def figure(self, results: dict, title: str) -> str:
+        from rcp_gateway.lockstep.run_plots_interactive import runs_html
+        out = runs_html(results, title, include_plotlyjs=not self.js_included)
+        self.js_included = True
+        return out
+
+
+def _run_page(data: dict, interactive: _Interactive | None = None) -> list[str]:
     from rcp_gateway.lockstep.run_plots import run_title
     parts = [f"<p>{html.escape(run_title(data['maneuver'], data.get('maneuver_params'), data.get('seed', 0), data.get('vehicle'), vehicle_recorded='vehicle' in data))}; "
              f"algorithm <b>{html.escape(data['algorithm'])}</b>"
@@ -198,11 +211,16 @@ def _run_page(data: dict) -> list[str]:
     parts.append("<h2>interventions</h2>" + _episodes_table(
         {data["algorithm"]: data.get("intervention_episodes") or [],
          **{f"{n} (shadow)": v.get("episodes") or [] for n, v in sh.items()}}))
-    parts.append("<h2>time histories</h2>" + _png(plots.plot_run, data))
+    if interactive is not None:
+        title = run_title(data["maneuver"], data.get("maneuver_params"), data.get("seed", 0), data.get("vehicle"),
+                          vehicle_recorded="vehicle" in data) + "; re-run of the JSON's inputs"
+        parts.append("<h2>time histories</h2>" + interactive.figure({data["algorithm"]: plots.rerun(data)}, title))
+    else:
+        parts.append("<h2>time histories</h2>" + _png(plots.plot_run, data))
     return parts
 
 
-def _demo_page(data: dict) -> list[str]:
+def _demo_page(data: dict, interactive: _Interactive | None = None) -> list[str]:
     from types import SimpleNamespace
     from rcp_gateway.lockstep.report import _rows, thesis_value
     from rcp_gateway.evaluation.thesis import THESIS_RESULTS
@@ -238,7 +256,10 @@ def _demo_page(data: dict) -> list[str]:
             continue
         title = run_title("sine-with-dwell", {"amplitude_deg": amp["amplitude_deg"]}, first.get("seed", 0), None,
                           vehicle_recorded=False) + "; re-run of the JSON's inputs"
-        parts.append(_png(lambda _d, buf: plots._save(runs_figure(results, title), buf), None))
+        if interactive is not None:
+            parts.append(interactive.figure(results, title))
+        else:
+            parts.append(_png(lambda _d, buf: plots._save(runs_figure(results, title), buf), None))
     return parts
 
 
@@ -285,8 +306,15 @@ def _compare_page(data: dict) -> list[str]:
     return parts
 
 
-def render(data: dict, title: str = "") -> str:
+def render(data: dict, title: str = "", interactive: bool = False) -> str:
+    """The page; interactive: the time histories of `simulate` and `demo` JSON as plotly figures
+    (the extra `interactive`); the other plots stay PNG (heat maps and bars gain nothing by it)."""
     kind = kind_of(data)
+    inter = None
+    if interactive:
+        from rcp_gateway.lockstep.run_plots_interactive import require_plotly
+        require_plotly()
+        inter = _Interactive()
     heading = dict((k, t) for k, t, _ in KINDS)[kind]
     parts = [f"<h1>{html.escape(title or 'rcp-gateway ' + kind)}</h1><p class='kind'>{html.escape(heading)}</p>"]
     if kind == "sweep":
@@ -323,9 +351,9 @@ def render(data: dict, title: str = "") -> str:
         parts.append(_png(plots.plot_worst_case, data))
         parts.append(_png(plots.plot_worst_case_history, data))
     elif kind == "run":
-        parts += _run_page(data)
+        parts += _run_page(data, inter)
     elif kind == "demo":
-        parts += _demo_page(data)
+        parts += _demo_page(data, inter)
     elif kind == "compare":
         parts += _compare_page(data)
     else:
@@ -337,7 +365,7 @@ def render(data: dict, title: str = "") -> str:
             f"<style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
 
 
-def write_report(json_path: Path, html_path: Path | None = None) -> Path:
+def write_report(json_path: Path, html_path: Path | None = None, interactive: bool = False) -> Path:
     p = Path(json_path)
     try:
         data = json.loads(p.read_text())
@@ -347,7 +375,7 @@ def write_report(json_path: Path, html_path: Path | None = None) -> Path:
         raise ValueError(f"{p}: not JSON: {e}") from None
     out = Path(html_path) if html_path else p.with_suffix(".html")
     try:
-        page = render(data, title=f"rcp-gateway report: {p.name}")
+        page = render(data, title=f"rcp-gateway report: {p.name}", interactive=interactive)
     except (KeyError, TypeError, AttributeError, IndexError) as err:   # a field missing or of the wrong type
         raise ValueError(f"{p}: {kind_of(data)} JSON with a missing or wrongly typed field "
                          f"({type(err).__name__}: {err})") from None
