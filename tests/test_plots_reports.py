@@ -226,7 +226,37 @@ def test_report_of_compare_json(name, outputs, tmp_path):
                 assert "not applicable" in text
             elif r["status"] == "covered":
                 assert f"{r['interventions']} (coverage {100 * r['coverage']:.1f} %)" in text
-    assert page.count("data:image/png;base64,") == 1
+    has_episodes = any(r.get("episodes") for log in data["logs"] for r in log["algorithms"].values())
+    assert page.count("data:image/png;base64,") == (1 if has_episodes else 0)   # Ford: no intervention, no timeline
+    assert has_episodes == (name == "compare")
+
+
+def test_study_plots_carry_the_run_parameters_and_fmvss_lines(runs):
+    import io
+    import matplotlib.pyplot as plt
+    from rcp_gateway.studies import plots
+    fm = runs["yaw-rate"].evaluation["fmvss126"]
+    fig, ax = plt.subplots()
+    plots._fmvss_lines(ax, fm)
+    got = {ln.get_gid(): ln.get_xdata()[0] for ln in ax.get_lines()}
+    assert got == pytest.approx({"fmvss:BOS": fm["bos_s"], "fmvss:COS": fm["cos_s"], "fmvss:COS+1.0 s": fm["cos_s"] + 1.0,
+                                 "fmvss:COS+1.75 s": fm["cos_s"] + 1.75})
+    plt.close(fig)
+    titles = []
+    real_save = plots._save
+    plots._save = lambda f, p: titles.append(f._suptitle.get_text()) or real_save(f, p)
+    try:
+        row = {"point": 0, "algorithm": "yaw-rate", "maneuver.mu": 0.7, "case": "imu", "delay_ms": 0.0,
+               "yaw_rate_ratio_1_00": 1.0, "sideslip_max_deg": 3.0, "yaw_rate_rmse_dps": 2.0}
+        plots.plot_delay({"amplitude_deg": 270.0, "seed": 3, "cases": ["imu"], "algorithms": ["yaw-rate"],
+                          "rows": [row]}, io.BytesIO())
+        plots.plot_sweep_heatmap({"source": "x/robustness.toml", "maneuver": "sine-with-dwell", "mode": "grid",
+                                  "points": [{}], "varied": ["maneuver.mu"], "algorithms": ["yaw-rate"],
+                                  "rows": [row]}, io.BytesIO())
+    finally:
+        plots._save = real_save
+    assert "amplitude 270 deg" in titles[0] and "80 km/h" in titles[0] and "seed 3" in titles[0]
+    assert "robustness.toml" in titles[1] and "sine-with-dwell" in titles[1] and "1 point (grid)" in titles[1]
 
 
 @pytest.mark.parametrize("name, expect", [

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rcp_gateway.evaluation.metrics import YRR_LIMIT_1_PCT, YRR_LIMIT_2_PCT
+from rcp_gateway.evaluation.text import plural
 from rcp_gateway.wire.codec import WHEELS
 
 DEG = math.pi / 180.0
@@ -55,17 +57,41 @@ def plot_delay(data: dict, path):
         ax.set_title(label, fontsize=9)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"Sine with Dwell {data['amplitude_deg']:g} deg, 80 km/h, seed {data['seed']}: added sensor delays",
-                 fontsize=10)
+    from rcp_gateway.lockstep.run_plots import run_title
+    fig.suptitle(run_title("sine-with-dwell", {"amplitude_deg": data["amplitude_deg"]}, data["seed"], None)
+                 + ": added sensor delays", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
-def _swd_history(steer_params: dict, algorithm: str, swd: bool = False):
+def _swd_run(steer_params: dict, algorithm: str):
     from rcp_gateway.studies.worst_case import GeneralisedSwdSteer, PARAM_NAMES, make_steer_maneuver
     from rcp_gateway.lockstep.simulate import simulate
     steer = GeneralisedSwdSteer(**{k: steer_params[k] for k in PARAM_NAMES})
-    return simulate(make_steer_maneuver(steer), algorithm, evaluate_as="sine-with-dwell").truth
+    return simulate(make_steer_maneuver(steer), algorithm, evaluate_as="sine-with-dwell")
+
+
+def _swd_history(steer_params: dict, algorithm: str, swd: bool = False):
+    return _swd_run(steer_params, algorithm).truth
+
+
+def _fmvss_lines(ax, fm: dict | None, legend: bool = True) -> None:
+    """BOS, COS, COS+1.0 s, COS+1.75 s of the evaluation (metrics.fmvss126), as the run plot draws them."""
+    from rcp_gateway.lockstep.run_plots import FMVSS_LINES, fmvss_times
+    if not fm:
+        return
+    for (label, col, ls), t in zip(FMVSS_LINES, fmvss_times(fm).values()):
+        ax.axvline(t, color=col, ls=ls, lw=0.9, gid=f"fmvss:{label}", label=label if legend else None)
+
+
+def _yaw_rate_limits(ax, fm: dict | None, t_end: float, color) -> None:
+    """The 35 % / 20 % limits of the evaluation's first peak (run_plots.yaw_rate_limits)."""
+    from rcp_gateway.lockstep.run_plots import yaw_rate_limits
+    if not fm:
+        return
+    for t0, t1, pct, level in yaw_rate_limits(fm, t_end):
+        ax.plot([t0, t1], [level, level], color=color, ls=(0, (4, 2)), lw=1.4, gid=f"limit:{pct:g}",
+                label=f"FMVSS limit {YRR_LIMIT_1_PCT:g} % / {YRR_LIMIT_2_PCT:g} % of first peak" if pct == YRR_LIMIT_1_PCT else None)
 
 
 def plot_worst_case(data: dict, path):
@@ -76,13 +102,18 @@ def plot_worst_case(data: dict, path):
     fig, axes = plt.subplots(len(searches), 4, figsize=(15, 3.4 * len(searches)), squeeze=False)
     for row, (a, s) in zip(axes, searches.items()):
         swd_truth = _swd_history(s["swd"]["input"], a)
-        runs = {b: _swd_history(s["best"]["input"], b) for b in data["cross"][a]}
+        res = {b: _swd_run(s["best"]["input"], b) for b in data["cross"][a]}
+        runs = {b: r.truth for b, r in res.items()}
+        fm = res[a].evaluation.get("fmvss126")
         ax = row[0]
         ax.plot(swd_truth["t"], swd_truth["steering_wheel_angle"] / DEG, "k:", label="SwD 270 deg")
         tr = runs[a]
         ax.plot(tr["t"], tr["steering_wheel_angle"] / DEG, "k-", label=f"worst for {a}")
         ax.set_ylabel("steering wheel [deg]")
         ax.set_title(f"worst case for {a}: cost {s['best']['cost']:.2f} (SwD {s['swd']['cost']:.2f})", fontsize=9)
+        for k, axx in enumerate(row):
+            _fmvss_lines(axx, fm, legend=k == 0)  # of the worst input, for its own algorithm
+        _yaw_rate_limits(row[1], fm, float(runs[a]["t"][-1]), COLORS.get(a))
         ax.legend(fontsize=7)
         for ax, key, label in ((row[1], "yaw_rate", "yaw rate [deg/s]"), (row[2], "sideslip", "sideslip [deg]"),
                                (row[3], "roll", "roll [deg]")):
@@ -94,7 +125,13 @@ def plot_worst_case(data: dict, path):
         row[1].legend(fontsize=7)
         for ax in row:
             ax.set_xlabel("t [s]")
-    fig.tight_layout()
+    from rcp_gateway.studies.worst_case import make_steer_maneuver
+    from sim_plant.params import load_vehicle
+    speed = make_steer_maneuver.__defaults__[0]       # the speed every search run starts at
+    fig.suptitle(f"worst-case steering input (bounded generalised Sine with Dwell), {speed:g} km/h, "
+                 f"mu {load_vehicle('suv-thesis').tyre.friction:g} (vehicle file), vehicle suv-thesis, "
+                 f"re-run with seed 0; lines: BOS, COS, COS+1.0 s, COS+1.75 s of the worst input", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     return _save(fig, path)
 
 
@@ -151,7 +188,9 @@ def plot_sweep_heatmap(data: dict, path, value: str = "sideslip_max_deg"):
         others = [k for k in varied if k not in (kx, ky)]
         ax.set_title(f"{a}: {value}" + (" (mean over " + ", ".join(others) + ")" if others else ""), fontsize=8)
         fig.colorbar(im, ax=ax, shrink=0.8)
-    fig.tight_layout()
+    fig.suptitle(f"sweep {Path(str(data.get('source', ''))).name}: {data.get('maneuver', '')}, "
+                 f"{plural(len(data.get('points') or []), 'point')} ({data.get('mode', '')}), {value}", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     return _save(fig, path)
 
 

@@ -79,7 +79,13 @@ def _cell(v, key: str = "") -> str:
     return html.escape(readable(v))
 
 
+KEY_LABELS = {"yaw_rate_ratio_1_00": "yaw rate ratio at COS+1.0 s [%]",
+              "yaw_rate_ratio_1_75": "yaw rate ratio at COS+1.75 s [%]"}
+
+
 def _label(key: str) -> str:
+    if key in KEY_LABELS:
+        return KEY_LABELS[key]
     name, unit = split_unit(str(key))
     return f"{name} [{unit}]" if unit else name
 
@@ -288,7 +294,7 @@ def _compare_page(data: dict) -> list[str]:
         fm = (log.get("evaluation") or {}).get("fmvss126")
         row["FMVSS 126"] = ("pass" if fm["pass"] else "FAIL") + (
             f" (YRR {number(fm['yaw_rate_ratio_1_00'], '.1f')} % / {number(fm['yaw_rate_ratio_1_75'], '.1f')} %)") \
-            if fm else "not a SwD"
+            if fm else "no SwD in the log"
         for a in algs:
             r = (log.get("algorithms") or {}).get(a) or {}
             if r.get("applicable") is False:
@@ -300,7 +306,10 @@ def _compare_page(data: dict) -> list[str]:
         rows.append(row)
     if rows:
         parts.append("<h2>per log</h2>" + _table(rows, list(rows[0])))
-        parts.append("<h2>interventions over time</h2>" + _png(plots.plot_compare_timeline, data))
+        if any(r.get("episodes") for log in logs for r in (log.get("algorithms") or {}).values()):
+            parts.append("<h2>interventions over time</h2>" + _png(plots.plot_compare_timeline, data))
+        else:
+            parts.append("<p>no algorithm intervened in any log (no timeline to draw)</p>")
     if data.get("failed"):
         parts.append("<h2>logs that could not be compared</h2>" + _generic({"failed": data["failed"]}))
     return parts
