@@ -137,8 +137,12 @@ def estimates(p: RedundancyParams, swa: float, yaw_rate: float, ay: float,
     out["accel"] = ay / vx
     den = max(p.wheelbase + p.understeer_gradient * vx * vx, 0.1 * p.wheelbase)
     out["steering"] = vx * swa / p.steering_ratio / den
-    braked = wheel_pressure_bar is not None and any(
-        x > p.braked_wheel_bar for x in (wheel_pressure_bar[2], wheel_pressure_bar[3]) if x == x)
+    braked = False
+    if wheel_pressure_bar is not None:
+        for x in (wheel_pressure_bar[2], wheel_pressure_bar[3]):
+            if x == x and x > p.braked_wheel_bar:
+                braked = True
+                break
     if not braked and abs(rr - rl) <= p.max_wheel_slip * vx:
         out["wheels"] = (rr - rl) / p.track_rear
     return vx, out
@@ -149,21 +153,27 @@ def vote(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, 
     are, the one estimate that is off while the others agree, and the largest distance of an
     estimate from the median of the others in units of its tolerance (> 1: off). Fewer than
     three estimates: no vote."""
-    have = {k: v for k, v in est.items() if v == v}
-    if len(have) < 3:
+    # (lists, not dicts: this runs every cycle. The same operations on the same numbers in
+    # the same order as the plain formulation, so bit for bit the same results.)
+    have = [(k, v) for k, v in est.items() if v == v]
+    n = len(have)
+    if n < 3:
         return math.nan, None, 0.0
-    voted = _median(list(have.values()))
+    vals = [v for _, v in have]
+    voted = _median(vals)
     tol = p.tolerance + p.relative_tolerance * abs(voted)
-    extra = {k: (p.lateral_accel_tolerance / vx if k == "accel" else 0.0) for k in have}
+    accel_extra = p.lateral_accel_tolerance / vx
+    extra = [accel_extra if k == "accel" else 0.0 for k, _ in have]
     culprits = []
     worst = 0.0
-    for k, v in have.items():
-        others = [x for j, x in have.items() if j != k]
-        spread_tol = tol + max(e for j, e in extra.items() if j != k)
-        off = abs(v - _median(others)) / (tol + extra[k])
+    for i in range(n):
+        v = vals[i]
+        others = vals[:i] + vals[i + 1:]
+        spread_tol = tol + max(extra[:i] + extra[i + 1:])
+        off = abs(v - _median(others)) / (tol + extra[i])
         worst = max(worst, off)
         if off > 1.0 and max(others) - min(others) <= spread_tol:
-            culprits.append(k)
+            culprits.append(have[i][0])
     return voted, (culprits[0] if len(culprits) == 1 else None), worst
 
 
@@ -200,7 +210,14 @@ class RedundancyCheck:
              wheel_speed, wheel_pressure_bar=None) -> frozenset[str]:
         p = self.p
         nan = math.nan       # a sensor this bus does not have (None): no estimate, as NaN
-        swa, yaw_rate, ay, ax = (nan if x is None else x for x in (swa, yaw_rate, ay, ax))
+        if swa is None:
+            swa = nan
+        if yaw_rate is None:
+            yaw_rate = nan
+        if ay is None:
+            ay = nan
+        if ax is None:
+            ax = nan
         dt = p.filter_time if self._t is None else now - self._t
         if not dt > 0:                          # the same cycle asked twice: nothing new
             return self.faults()
@@ -208,13 +225,14 @@ class RedundancyCheck:
         self.cycles += 1
         vx, raw = estimates(p, swa, yaw_rate, ay, wheel_speed, wheel_pressure_bar)
         a = dt / (p.filter_time + dt)
+        f = self._f
         for k in ESTIMATES:
             x = raw[k]
             if x != x:
-                self._f.pop(k, None)            # out: it restarts from its next sample
+                f.pop(k, None)                  # out: it restarts from its next sample
             else:
-                prev = self._f.get(k)
-                self._f[k] = x if prev is None else prev + a * (x - prev)
+                prev = f.get(k)
+                f[k] = x if prev is None else prev + a * (x - prev)
         # quasi-steady: the rates of the (filtered) steering angle and voted yaw rate
         swa_rate = yaw_accel = math.inf
         if swa == swa:
@@ -256,9 +274,11 @@ class RedundancyCheck:
                 self._suspect, self._suspect_time = culprit, (dt if culprit is not None else 0.0)
             if self._suspect is not None and self._suspect_time >= p.detect_time - 1e-9:
                 self.latched.setdefault(FAULT_OF[self._suspect], now)
+        get = f.get
         self.last = {"vx": vx, "voted": voted, "judged": judged, "swa_rate": swa_rate, "yaw_accel": yaw_accel,
                      "ax": ax, "steady": steady, "culprit": culprit, "worst": worst,
-                     **{k: self._f.get(k, math.nan) for k in ESTIMATES}}
+                     "gyro": get("gyro", nan), "accel": get("accel", nan), "steering": get("steering", nan),
+                     "wheels": get("wheels", nan)}
         return self.faults()
 
     def _stuck(self, now, swa, yaw_rate, ay, wheel_speed, raw) -> str | None:
@@ -267,28 +287,26 @@ class RedundancyCheck:
         ESC acts on takes the car out of the steady state the vote needs (e.g. a yaw rate stuck
         at 0 in a turn: the ESC brakes for the understeer it sees): this catches it anyway."""
         p = self.p
-        sensor = {"gyro": yaw_rate, "accel": ay, "steering": swa,
-                  "wheels": (wheel_speed[2], wheel_speed[3]) if wheel_speed is not None else None}
+        wheels = (wheel_speed[2], wheel_speed[3]) if wheel_speed is not None else None
+        held_of = self._held
         found = None
-        for k in ESTIMATES:
-            value = sensor[k]
-            held = self._held.get(k)
-            if value is None or value != value or (isinstance(value, tuple) and value[0] != value[0]):
-                self._held.pop(k, None)
+        for k, value in (("gyro", yaw_rate), ("accel", ay), ("steering", swa), ("wheels", wheels)):
+            held = held_of.get(k)
+            if value is None or value != value or (value.__class__ is tuple and value[0] != value[0]):
+                held_of.pop(k, None)
                 continue
             if held is None or held[0] != value:
                 # changed: a new hold starts; the others' excursions from here
-                self._held[k] = (value, now, {j: (raw[j], raw[j]) for j in ESTIMATES if j != k and raw[j] == raw[j]})
+                held_of[k] = (value, now, {j: (x, x) for j in ESTIMATES if j != k and (x := raw[j]) == x})
                 continue
             ranges = held[2]
-            for j in list(ranges):
+            for j, (lo, hi) in ranges.items():      # (only values replaced: no key added or removed)
                 x = raw[j]
                 if x == x:
-                    lo, hi = ranges[j]
                     ranges[j] = (min(lo, x), max(hi, x))
-            moved = [hi - lo for lo, hi in ranges.values()]
-            if now - held[1] >= p.stuck_time - 1e-9 and len(moved) >= 2 and _median(moved) >= p.stuck_motion:
-                found = found or k
+            if now - held[1] >= p.stuck_time - 1e-9 and len(ranges) >= 2:
+                if _median([hi - lo for lo, hi in ranges.values()]) >= p.stuck_motion:
+                    found = found or k
         return found
 
     def faults(self) -> frozenset[str]:

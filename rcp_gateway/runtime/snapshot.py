@@ -76,6 +76,7 @@ class SensorSnapshot:
         self._plan = self._input_plan()
         self.redundancy = RedundancyCheck(redundancy) if redundancy is not None else None
         self._timeout_list = tuple(self.timeouts.items())
+        self._checked: dict[str, bool] = {}     # signal -> has a plausibility rule (asked once)
 
     def _input_plan(self) -> tuple:
         """What inputs() fills each EscInputs field with, decided once (the frames this bus
@@ -98,13 +99,21 @@ class SensorSnapshot:
             # (a frame filled from a foreign bus through a signal map carries no counter of ours)
             if counter is not None and not self.e2e.accept(frame.name, int(counter), t):
                 return     # repeated or out of sequence: not used (runtime.e2e)
-            self.values.update(frame.values)
+            values = frame.values
+            self.values.update(values)
             self.received_at[frame.name] = t
             if self.plausibility is not None:
                 # the sample's own time if it has one (spacing as sampled), else the arrival
                 stamp = frame.timestamp if frame.timestamp else t
-                for sig, v in frame.values.items():
-                    self.plausibility.check(sig, v, stamp, t, self._cycle[frame.name])
+                check, checked, cycle = self.plausibility.check, self._checked, self._cycle[frame.name]
+                for sig, v in values.items():
+                    # only the signals with a rule (check() passes any other at once), in the
+                    # frame's order as before
+                    is_checked = checked.get(sig)
+                    if is_checked is None:
+                        is_checked = checked[sig] = self.plausibility.limits.rule(sig) is not None
+                    if is_checked:
+                        check(sig, v, stamp, t, cycle)
 
     def integrity_error(self, frame_name: str, t: float) -> None:
         """A frame of this name failed its CRC (the codec rejected it): E2E hysteresis."""
