@@ -166,13 +166,17 @@ def vote(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, 
     extra = [accel_extra if k == "accel" else 0.0 for k, _ in have]
     culprits = []
     worst = 0.0
+    m = n - 1                                   # the others of each estimate
+    mid = m // 2
     for i in range(n):
         v = vals[i]
-        others = vals[:i] + vals[i + 1:]
+        others = sorted(vals[:i] + vals[i + 1:])  # (_median inlined: the same sort, the same pick)
         spread_tol = tol + max(extra[:i] + extra[i + 1:])
-        off = abs(v - _median(others)) / (tol + extra[i])
+        off = abs(v - (others[mid] if m % 2 else 0.5 * (others[mid - 1] + others[mid]))) / (tol + extra[i])
         worst = max(worst, off)
-        if off > 1.0 and max(others) - min(others) <= spread_tol:
+        # (the spread as largest - smallest of the sorted others: the same comparison as
+        # max() - min(), also when 0.0 and -0.0 tie)
+        if off > 1.0 and others[-1] - others[0] <= spread_tol:
             culprits.append(have[i][0])
     return voted, (culprits[0] if len(culprits) == 1 else None), worst
 
