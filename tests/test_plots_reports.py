@@ -276,10 +276,38 @@ def test_report_of_the_other_command_outputs(name, expect, outputs, tmp_path):
         assert f"{100 * load:.1f} %" in text
 
 
+@pytest.fixture(scope="module")
+def live_outputs(tmp_path_factory):
+    """Real outputs of the real-time commands (on python-can's virtual bus, a few seconds) and of
+    sim-plant characterize."""
+    from sim_plant import characterize
+    from sim_plant.cli import main as plant_main
+    d = tmp_path_factory.mktemp("live")
+    assert cli.main(["run", "--interface", "virtual", "--channel", "rcp-report-live", "--algorithm", "yaw-rate",
+                     "--duration", "1", "--json", str(d / "run.json")]) == 0
+    assert cli.main(["run", "--interface", "virtual", "--channel", "rcp-report-listen", "--listen-only",
+                     "--duration", "1", "--json", str(d / "listen.json")]) == 0
+    assert plant_main(["run", "--interface", "virtual", "--channel", "rcp-report-plant", "--maneuver", "straight",
+                       "--json", str(d / "plant.json")]) == 0
+    assert characterize.main(["--json", str(d / "characterize.json")]) == 0
+    return d
+
+
+@pytest.mark.parametrize("name, heading", [("run", "run: the gateway in real time"),
+                                           ("listen", "compare: algorithms in shadow mode on logs"),
+                                           ("plant", "sim-plant run"),
+                                           ("characterize", "sim-plant characterize")])
+def test_report_of_the_real_time_commands_and_characterize(name, heading, live_outputs, tmp_path):
+    path = live_outputs / f"{name}.json"
+    page = _page(path, tmp_path)
+    assert f"<p class='kind'>{heading}" in page
+    _no_raw_dict(page)
+    if name == "characterize":
+        data = json.loads(path.read_text())
+        assert f"<td>{readable(data['delta_0p3g_deg'])}</td>" in page
+
+
 @pytest.mark.parametrize("data, heading", [
-    ({"max_pressure_after_command_loss_bar": 0.0, "fmvss126": None, "timing": {"overruns": 0}}, "sim-plant run"),
-    ({"algorithm": "yaw-rate", "realtime": {"locked": False}, "interventions": {"yaw-rate": {"count": 2}}},
-     "run: the gateway in real time"),
     ({"reference": "yaw-rate", "scaled": "lateral-force", "gain": "force_gain", "maneuver": {"amplitude_deg": 270.0}},
      "study equal-brake"),
     ({"amplitudes": ["270"], "roads": {"dry": 1.0}, "shares": {"claim": 0.5}, "points": []}, "study claims"),

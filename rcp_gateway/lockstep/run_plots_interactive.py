@@ -79,9 +79,24 @@ def runs_plotly(results: Mapping, title: str):
                 fig.add_trace(go.Scatter(x=t, y=tr[f"wheel_pressure_{w}_bar"][k], name=f"{name} {w.upper()}",
                                          legendgroup=name, line=dict(color=_hex(WHEEL_COLORS[w]), dash=dash)),
                               row=4, col=1)
+        for other in r.interventions:      # a shadow's target pressures (it drives no wheel)
+            if other != name and f"{other}:target_pressure_fl_bar" in gw:
+                for w in WHEELS:
+                    fig.add_trace(go.Scatter(x=gw["t"], y=gw[f"{other}:target_pressure_{w}_bar"],
+                                             name=f"{other} (shadow target) {w.upper()}", legendgroup=other,
+                                             line=dict(color=_hex(WHEEL_COLORS[w]), dash=_dash(style.style[other]),
+                                                       width=1)), row=4, col=1)
         fm = (r.evaluation or {}).get("fmvss126")
         if fm:
             fm_first = fm_first or fm
+            s = -int(fm["initial_steer_direction"])
+            tt = list(fmvss_times(fm).values())
+            fig.add_trace(go.Scatter(x=[fm["first_peak_time_s"], tt[2], tt[3]],
+                                     y=[s * fm["first_peak_yaw_rate_dps"], s * fm["yaw_rate_1_00_dps"],
+                                        s * fm["yaw_rate_1_75_dps"]],
+                                     name=f"{name} first peak, at COS+1.0 / +1.75 s (filtered)", legendgroup=name,
+                                     mode="markers", marker=dict(color=c, symbol=["circle-open", "x", "x"], size=9)),
+                          row=2, col=1)
             for t0, t1, pct, level in yaw_rate_limits(fm, float(tr["t"][-1])):
                 fig.add_trace(go.Scatter(x=[t0, t1], y=[level, level], name=f"{name} FMVSS limit {pct:g} %",
                                          legendgroup=name, mode="lines", line=dict(color=c, dash="dash", width=2)),

@@ -80,7 +80,9 @@ def _cell(v, key: str = "") -> str:
 
 
 KEY_LABELS = {"yaw_rate_ratio_1_00": "yaw rate ratio at COS+1.0 s [%]",
-              "yaw_rate_ratio_1_75": "yaw rate ratio at COS+1.75 s [%]"}
+              "yaw_rate_ratio_1_75": "yaw rate ratio at COS+1.75 s [%]",
+              "yaw_rate_1_00_dps": "yaw rate at COS+1.0 s [deg/s]", "yaw_rate_1_75_dps": "yaw rate at COS+1.75 s [deg/s]",
+              "pass_yaw_rate_1_00": "pass at COS+1.0 s", "pass_yaw_rate_1_75": "pass at COS+1.75 s"}
 
 
 def _label(key: str) -> str:
