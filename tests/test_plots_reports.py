@@ -302,8 +302,11 @@ def test_report_of_the_real_time_commands_and_characterize(name, heading, live_o
     page = _page(path, tmp_path)
     assert f"<p class='kind'>{heading}" in page
     _no_raw_dict(page)
+    data = json.loads(path.read_text())
+    if name == "run":                  # no plant on the bus: the count is shown with its coverage, never bare
+        assert data["interventions"]["yaw-rate"]["status"] == "uncovered"
+        assert "<td>0 (uncovered" in page
     if name == "characterize":
-        data = json.loads(path.read_text())
         assert f"<td>{readable(data['delta_0p3g_deg'])}</td>" in page
 
 

@@ -113,6 +113,9 @@ def _generic(d: dict, depth: int = 0) -> str:
     """Any JSON object as tables: its numbers and words, then each block under its own heading,
     lists of objects as tables (at most MAX_ROWS rows, the rest counted)."""
     parts = []
+    if {"count", "status", "coverage"} <= set(d) and d.get("status"):   # a count is clean only when covered
+        d = {**d, "count": format_count(d["count"], {"coverage": d["coverage"], "status": d["status"],
+                                                     "threshold": COVERED_THRESHOLD})}
     scalars = [(_label(k), v, k) for k, v in d.items() if not isinstance(v, (dict, list))]
     scalars += [(_label(k), v, k) for k, v in d.items()
                 if isinstance(v, list) and not any(isinstance(x, (dict, list)) for x in v)]
