@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from plugin_template import entry_points, write_template
 from rcp_gateway.algorithms import ALGORITHMS, make_controller
 from rcp_gateway.algorithms.interface import declared_inputs
 from rcp_gateway.inputs.sources import input_frames
@@ -69,3 +70,24 @@ def test_frames_outside_the_declared_inputs_do_not_matter(algorithm):
 def test_stopping_a_declared_frame_does_change_the_commands():
     """The test above could pass on a test that stops nothing: this one must differ."""
     assert _commands("lateral-force", HUB_IDS) != _commands("lateral-force")
+
+
+# -- plugins: the same rule, the same proof (docs/own-algorithm.md) ---------------------------
+# module:Class names of plugin algorithms held to it; the template's class comes from the doc
+PLUGIN_ALGORITHMS = tuple(entry_points().values())      # ("my_esc:OuterFrontEsc",)
+
+
+@pytest.fixture
+def template_on_path(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(write_template(tmp_path)))
+
+
+@pytest.mark.parametrize("algorithm", PLUGIN_ALGORITHMS)
+def test_a_plugins_undeclared_frames_do_not_matter_and_a_declared_one_does(template_on_path, algorithm):
+    undeclared = _undeclared_frame_ids(algorithm)
+    assert undeclared, f"{algorithm} declares every input frame: nothing to stop"
+    clean = _commands(algorithm)
+    assert any(data != bytes(8) for _, data in clean)        # it did brake
+    assert _commands(algorithm, undeclared) == clean
+    declared = [i for i in (CODEC.frame_id(f) for f in INPUT_FRAMES) if i not in undeclared]
+    assert _commands(algorithm, declared[:1]) != clean     # the test can fail

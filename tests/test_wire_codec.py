@@ -356,7 +356,7 @@ def test_steering_angle_at_900_deg_is_accepted(codec, raw):
 
 
 def test_reject_out_of_range_status_enum_on_decode(codec):
-    data = bytes([4, 0, 0, 0, 0, 0, 0, 0])     # GW_Algorithm 4 (0..3 defined)
+    data = bytes([5, 0, 0, 0, 0, 0, 0, 0])     # GW_Algorithm 5 (0..4 defined)
     _expect_reject(codec, "out_of_range", codec.decode_raw, 0x3B0, data)
 
 

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from rcp_gateway.algorithms import ALGORITHMS
+from rcp_gateway.algorithms.registry import AlgorithmError, check_algorithm, describe_algorithms
 from rcp_gateway.logs.atomic import write_text_atomic
 
 
@@ -48,20 +48,28 @@ def bus_config(args):
 def algorithm_list(text: str) -> list[str]:
     """--shadow yaw-rate,lateral-force (repeatable): the names, checked."""
     names = [a.strip() for a in text.split(",") if a.strip()]
-    bad = [a for a in names if a not in ALGORITHMS]
-    if not names or bad:
-        raise argparse.ArgumentTypeError(f"invalid algorithm(s) {', '.join(bad) or repr(text)} "
-                                         f"(choose from {', '.join(ALGORITHMS)})")
+    if not names:
+        raise argparse.ArgumentTypeError(f"invalid algorithm(s) {text!r} ({describe_algorithms()})")
+    for name in names:
+        algorithm_name(name)
     return names
 
 
+def algorithm_name(text: str) -> str:
+    """--algorithm NAME: a built-in, an installed plugin or package.module:Class (registry)."""
+    try:
+        return check_algorithm(text.strip())
+    except AlgorithmError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def add_algorithm_args(p: argparse.ArgumentParser, listen_only: bool = False) -> None:
-    """The active algorithm and its shadows (simulate, run), names from algorithms.ALGORITHMS.
+    """The active algorithm and its shadows (simulate, run), names from algorithms.registry.
     listen_only: the command also runs listen-only (run), so --algorithm has no default here
     (the command sets yaw-rate when it commands)."""
-    p.add_argument("--algorithm", choices=ALGORITHMS, default=None if listen_only else "yaw-rate",
-                   help="the active algorithm, which commands (default: yaw-rate"
-                        + ("; not with --listen-only)" if listen_only else ")"))
+    p.add_argument("--algorithm", type=algorithm_name, default=None if listen_only else "yaw-rate",
+                   metavar="ALG", help="the active algorithm, which commands (default: yaw-rate"
+                        + ("; not with --listen-only" if listen_only else "") + "); " + describe_algorithms())
     p.add_argument("--shadow", action="extend", default=[], type=algorithm_list, metavar="ALG[,ALG]",
                    help="also run these algorithms in shadow mode (command nothing); repeatable, comma-separated")
 

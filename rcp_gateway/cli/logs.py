@@ -9,7 +9,7 @@ from pathlib import Path
 
 import can
 
-from rcp_gateway.algorithms import ALGORITHMS
+from rcp_gateway.algorithms.registry import AlgorithmError, check_algorithm, describe_algorithms
 from rcp_gateway.cli.common import CliError, add_bus_args, bus_config, write_json
 from rcp_gateway.logs.player import (IdSet, LogError, LogSource, ReplayPlan, ReplayResult, Schedule, check_log,
                                      format_summary, gateway_command_ids, own_gateway_ids, parse_remap, play)
@@ -55,7 +55,7 @@ def add_parsers(sub) -> None:
                    help="only this channel of a multi-channel log is the car's (as python-can reads it: can0, or "
                         "the channel number of an ASC/BLF log; default: the map's channel, else every frame)")
     c.add_argument("--algorithms", default="yaw-rate,lateral-force,combined",
-                   help="comma-separated, from: " + ", ".join(ALGORITHMS) + " (default: %(default)s)")
+                   help="comma-separated (default: %(default)s); " + describe_algorithms())
     c.add_argument("--rate-hz", type=float, default=200.0, help="gateway cycle rate, 50-1000 Hz (default: %(default)s)")
     c.add_argument("--map", help="signal map for a log of another car's bus: a shipped map's name "
                                  "(e.g. ford_fusion_2017) or the path of a TOML file")
@@ -111,9 +111,11 @@ def cmd_compare(args) -> int:
     algorithms = tuple(a.strip() for a in args.algorithms.split(",") if a.strip())
     if not algorithms:
         raise CliError("--algorithms is empty")
-    unknown = [a for a in algorithms if a not in ALGORITHMS]
-    if unknown:                              # before the paths: the cheaper mistake first
-        raise CliError(f"unknown algorithm {unknown[0]!r} (known: {', '.join(ALGORITHMS)})")
+    for a in algorithms:                     # before the paths: the cheaper mistake first
+        try:
+            check_algorithm(a)
+        except AlgorithmError as err:
+            raise CliError(str(err)) from None
     if args.workers < 1:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
     if args.workers > 1 and args.scheduler:

@@ -52,7 +52,8 @@ from typing import Iterable, Iterator, Sequence
 import can
 
 from rcp_gateway.evaluation.text import number, plural
-from rcp_gateway.algorithms import ALGORITHMS, make_controller
+from rcp_gateway.algorithms import make_controller
+from rcp_gateway.algorithms.registry import check_algorithm
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
 from rcp_gateway.runtime.coverage import (COVERED, COVERED_THRESHOLD, NOT_APPLICABLE, PARTIAL, UNCOVERED, coverage_summary, format_count,
                                           format_safe_state, not_applicable_summary, total_by_status)
@@ -304,8 +305,7 @@ def shadow_setup(source: InputSource, algorithms: Sequence[str], rate_hz: float,
                  vehicle: ControllerVehicleParams) -> ShadowSetup:
     algorithms = tuple(dict.fromkeys(algorithms))
     for name in algorithms:
-        if name not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+        check_algorithm(name)
     required = _required_inputs(algorithms, vehicle)
     runnable = tuple(n for n in algorithms if not (required[n] & source.missing_inputs))
     shadows = tuple(n for n in runnable if n != "none")

@@ -124,12 +124,11 @@ def compare_fleet(paths: Sequence[str | Path], algorithms: Sequence[str], *, rat
     from TIMING_KEYS). paths: already expanded (expand_paths). progress(done, total, entry)."""
     from rcp_gateway.studies.sweep import run_tasks
     from rcp_gateway.lockstep.compare import summarize
-    from rcp_gateway.algorithms import ALGORITHMS
+    from rcp_gateway.algorithms.registry import check_algorithm
     from rcp_gateway.runtime.gateway import GatewayConfig
     algorithms = tuple(dict.fromkeys(algorithms))
     for name in algorithms:     # checked here, not once per log in the workers
-        if name not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+        check_algorithm(name)
     GatewayConfig(rate_hz=rate_hz)
     map_file = None if map_file is None else str(Path(map_file).resolve())
     vehicle_file = None if vehicle_file is None else str(Path(vehicle_file).resolve())

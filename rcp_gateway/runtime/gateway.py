@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from rcp_gateway.algorithms import ALGORITHMS, make_controller
+from rcp_gateway.algorithms import make_controller
+from rcp_gateway.algorithms.registry import check_algorithm
 from rcp_gateway.algorithms.interface import (IMPLAUSIBLE_BIT, INCONSISTENT_BIT, INPUT_FAULTS, EscCommand, EscController,
                                              fields_concerned, passive_command)
 from rcp_gateway.algorithms.interventions import InterventionCounter, engaged_of
@@ -81,8 +82,7 @@ class GatewayConfig:
         if not lo <= self.rate_hz <= hi:
             raise ValueError(f"gateway rate {self.rate_hz} Hz outside {lo:.0f}-{hi:.0f} Hz")
         for name in (self.algorithm, *self.shadows):
-            if name not in ALGORITHMS:
-                raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+            check_algorithm(name)          # a ValueError (AlgorithmError) with one line
         if self.algorithm in self.shadows or len(set(self.shadows)) != len(self.shadows):
             raise ValueError("a shadow algorithm must differ from the active one and from each other")
         if not 1.0 <= self.timeout_factor <= 100.0:

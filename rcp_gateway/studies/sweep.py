@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from rcp_gateway.algorithms.registry import ALGORITHMS, ESC_ALGORITHMS
+from rcp_gateway.algorithms.registry import ESC_ALGORITHMS, AlgorithmError, check_algorithm
 from rcp_gateway.runtime.coverage import COVERED_THRESHOLD, format_count
 
 DEG = math.pi / 180.0
@@ -233,8 +233,10 @@ def parse_sweep(raw: dict, source: str = "<config>") -> Sweep:
     if not isinstance(algorithms, list) or not algorithms:
         raise SweepConfigError(f"{source}: [sweep] algorithms must be a non-empty list")
     for a in algorithms:
-        if a not in ALGORITHMS:
-            raise SweepConfigError(f"{source}: [sweep] algorithms: unknown {a!r}; known: {', '.join(ALGORITHMS)}")
+        try:
+            check_algorithm(a)      # a built-in, an installed plugin or package.module:Class
+        except AlgorithmError as err:
+            raise SweepConfigError(f"{source}: [sweep] algorithms: {err}") from None
     if len(set(algorithms)) != len(algorithms):
         raise SweepConfigError(f"{source}: [sweep] algorithms lists one twice")
     maneuver = head.get("maneuver", "sine-with-dwell")
@@ -383,7 +385,7 @@ def build_run(params: dict, algorithm: str, maneuver: str = "sine-with-dwell", v
     plant_config = PlantConfig(seed=seed, sensors=sc)
 
     options: dict = {}
-    if algorithm != "none":
+    if algorithm in ESC_ALGORITHMS:     # the [controller]/[allocation] axes are the built-ins' gains
         gains_type = {"lateral-force": LateralForceGains, "combined": CombinedGains}.get(algorithm, YawRateGains)
         names = {f.name for f in dataclasses.fields(gains_type)}
         conv = {"response_time_s": "response_time", "integral_time_s": "integral_time",

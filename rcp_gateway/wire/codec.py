@@ -100,6 +100,7 @@ class Algorithm(IntEnum):
     YAW_RATE = 1
     LATERAL_FORCE = 2
     COMBINED = 3           # yaw-rate channel + force channel
+    EXTERNAL = 4           # any plugin algorithm (algorithms.registry, docs/own-algorithm.md)
 
 
 class SteerState(IntEnum):
