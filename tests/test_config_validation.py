@@ -131,7 +131,7 @@ def _one_line_error(argv, capsys) -> str:
 
 @pytest.mark.parametrize("argv, fragment", [
     (["simulate", "--rate-hz", "20"], "gateway rate 20.0 Hz outside 50-1000 Hz"),
-    (["simulate", "--algorithm", "pid"], "invalid choice: 'pid'"),
+    (["simulate", "--algorithm", "pid"], "unknown algorithm 'pid'"),
     (["simulate", "--algorithm", "yaw-rate", "--shadow", "yaw-rate"], "shadow algorithm must differ"),
     (["run", "--channel", "x", "--interface", "virtual", "--rate-hz", "1001"], "outside 50-1000 Hz"),
     (["run", "--channel", "x", "--interface", "virtual", "--shadow", "lateral-force", "--shadow", "lateral-force"],
@@ -139,7 +139,7 @@ def _one_line_error(argv, capsys) -> str:
     (["run", "--channel", "x", "--interface", "virtual", "--duration", "0"], "--duration must be > 0 s"),
     (["run", "--channel", "x", "--interface", "virtual", "--status-every", "-1"], "--status-every must be >= 0 s"),
     (["run", "--channel", "x", "--interface", "virtual", "--time-scale", "0.5"], "time_scale must be >= 1"),
-    (["run", "--channel", "x", "--interface", "virtual", "--algorithm", "lateral"], "invalid choice: 'lateral'"),
+    (["run", "--channel", "x", "--interface", "virtual", "--algorithm", "lateral"], "unknown algorithm 'lateral'"),
     (["compare", "x.log", "--algorithms", "yaw-rate,pid"], "pid"),
     (["compare", "{log}", "--rate-hz", "10"], "outside 50-1000 Hz"),
     (["simulate", "--bogus-option"], "unrecognized arguments: --bogus-option"),

@@ -110,7 +110,7 @@ def test_run_listen_only_command_line(tmp_path, capsys):
 @pytest.mark.parametrize("argv, fragment", [
     (["--map", "ford_fusion_2017"], "runs only --listen-only"),
     (["--listen-only", "--algorithm", "yaw-rate"], "give the algorithms to evaluate as --shadow"),
-    (["--listen-only", "--shadow", "yaw-rate,bogus"], "invalid algorithm(s) bogus"),
+    (["--listen-only", "--shadow", "yaw-rate,bogus"], "unknown algorithm 'bogus'"),
     (["--listen-only", "--map", "no_such_car"], "no shipped signal map 'no_such_car'"),
 ])
 def test_run_listen_only_errors_are_one_line(argv, fragment, capsys):

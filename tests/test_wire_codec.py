@@ -401,7 +401,7 @@ def test_out_of_range_pressure_never_reaches_the_neighbouring_signal(codec):
     ("SAS_Steering", "steering_wheel_angle", 900.2 * DEG),
     ("SAS_Steering", "steering_wheel_angle", -900.2 * DEG),
     ("HCU_WheelPressure", "wheel_pressure_fl_bar", 250.1),   # fits 16 bits, DBC says 250
-    ("GW_Status", "algorithm", 4),
+    ("GW_Status", "algorithm", 5),      # 4 External is the last value
     ("GW_Status", "esc_active", 2),
     ("GW_Status", "cycle_counter", 65536),
     ("GW_Status", "cycle_counter", -1),

@@ -59,6 +59,10 @@ def cmd_run(args) -> int:
     if args.idle_exit is not None or args.source_channel is not None:
         raise CliError("--idle-exit and --source-channel are for --listen-only")
     args.algorithm = args.algorithm or "yaw-rate"
+    from rcp_gateway.algorithms.registry import is_plugin
+    if getattr(args, "xcp", False) and is_plugin(args.algorithm):
+        raise CliError(f"--xcp serves the built-ins' gains and states; the plugin {args.algorithm!r} "
+                       f"has none in the A2L (run it without --xcp)")
     from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
     from rcp_gateway.runtime.gateway import GatewayConfig
     from rcp_gateway.runtime.realtime import run_realtime

@@ -1,0 +1,117 @@
+"""`rcp-gateway run --record FILE` against the plant on vcan0 (issue 17): the log of a live
+closed loop is complete and readable.
+
+The gateway records while `sim-plant run` drives a Sine with Dwell (both slowed by the same
+--time-scale, as in test_realtime_loop.py). Then:
+- complete: every frame the plant sent is in the log (the plant's own count), and every frame
+  the gateway sent (its count), both directions, with the sidecar saying the file read back
+  whole;
+- readable: by our LogReader (rcp_gateway.logs.reader) without a structural problem, and by
+  python-can's can.LogReader, frame for frame the same;
+- the loop is in it: 0x3A0 commands pressure, the plant's measured wheel pressure follows;
+- compare on it gives the live run's interventions. The recorded stamps are the wall clock,
+  so a run slowed by --time-scale N is N times too slow for compare (every input would look
+  stale); its time axis is divided by N first, which is the run at the plant's own time.
+
+Nothing checks timing. The bus comes from run_loop's arguments, so the same check runs on a
+host without vcan over python-can's udp_multicast (`run_loop(..., ["--interface",
+"udp_multicast", "--channel", "239.74.163.9"])`).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import can
+
+from rcp_gateway.lockstep.compare import compare_logs
+from rcp_gateway.logs.reader import read_log
+from rcp_gateway.wire.codec import Codec
+from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, stop
+
+MANEUVER_WALL_S = 8.0 * TIME_SCALE + 120.0   # ~6 s of simulated time, slowed, plus the evaluation
+GATEWAY_IDS = (0x3A0, 0x3B0)
+STRUCTURAL = ("parse", "dlc_mismatch", "bad_id", "bad_timestamp", "truncated", "corrupt", "empty")
+PLANT_FRAMES = ("WHL_SPD", "SAS_Steering", "IMU_YawRateAccel", "HUB_LateralForce", "HCU_WheelPressure")
+
+
+def run_loop(tmp_path: Path, bus_args: list[str], time_scale: float = TIME_SCALE,
+             startup_s: float = STARTUP_S) -> dict:
+    """Gateway (recording) and plant as two processes; the paths and both JSON reports."""
+    rec, gw_json, plant_json = tmp_path / "live.log", tmp_path / "gateway.json", tmp_path / "plant.json"
+    gw_log, plant_log = tmp_path / "gateway.txt", tmp_path / "plant.txt"
+    gateway = start("rcp_gateway.cli.main", [
+        "run", *bus_args, "--algorithm", "yaw-rate", "--time-scale", str(time_scale),
+        "--status-every", "1", "--record", str(rec), "--json", str(gw_json)], gw_log)
+    plant = start("sim_plant.cli", [
+        "run", *bus_args, "--maneuver", "sine-with-dwell", "--amplitude-deg", "270", "--seed", "3",
+        "--time-scale", str(time_scale), "--wait-for-gateway", str(startup_s), "--json", str(plant_json)], plant_log)
+    try:
+        plant_rc = plant.wait(timeout=startup_s + 8.0 * time_scale + 120.0)
+    finally:
+        stop(plant)
+        gateway_rc = stop(gateway)
+        print_logs(plant_log, gw_log)
+    assert plant_rc == 0, "sim-plant run failed (its log is above)"
+    assert gateway_rc == 0, "rcp-gateway run did not exit cleanly on SIGTERM"
+    return {"record": rec, "gateway": json.loads(gw_json.read_text()), "plant": json.loads(plant_json.read_text()),
+            "time_scale": time_scale, "tmp": tmp_path}
+
+
+def check_recording(run: dict) -> str:
+    """Every check of the module docstring; the figures, for the report."""
+    rec, gw, plant = run["record"], run["gateway"], run["plant"]
+    side = json.loads(Path(str(rec) + ".json").read_text())
+    assert side["verification"]["ok"], side["verification"]      # the file read back = what was written
+    log = read_log(rec)
+    frames = list(log)
+    structural = {k: n for k, n in log.problems_by_kind.items() if k in STRUCTURAL}
+    assert not structural, (structural, log.problems[:5])
+    with can.LogReader(str(rec)) as reader:                         # python-can's own reader
+        theirs = [(m.arbitration_id, bytes(m.data)) for m in reader]
+    ours = [(m.arbitration_id, bytes(m.data)) for m in frames]
+    assert theirs == ours
+
+    sent = [m for m in frames if m.arbitration_id in GATEWAY_IDS]
+    received = [m for m in frames if m.arbitration_id not in GATEWAY_IDS]
+    assert len(frames) == gw["record"]["frames"] == side["frames_recorded"]
+    assert len(sent) == gw["record"]["sent"] == gw["timing"]["frames_sent"] > 100
+    assert len(received) == gw["record"]["received"] == plant["node"]["frames_sent"] > 1000   # every plant frame
+    codec = Codec()
+    ids = {m.arbitration_id for m in frames}
+    assert {codec.frame_id(n) for n in PLANT_FRAMES} | set(GATEWAY_IDS) <= ids
+    # the loop is in the log: commanded pressure, and the plant's measured pressure following it
+    cmd = [codec.decode_raw(m.arbitration_id, bytes(m.data)).values for m in sent if m.arbitration_id == 0x3A0]
+    hcu_id = codec.frame_id("HCU_WheelPressure")
+    hcu = [codec.decode_raw(hcu_id, bytes(m.data)).values for m in received if m.arbitration_id == hcu_id]
+    peak_cmd = max(max(v[k] for k in v if k.startswith("target_pressure")) for v in cmd if v["control_mode"] == 1)
+    peak_hcu = max(max(v[k] for k in v if k.startswith("wheel_pressure")) for v in hcu)
+    assert peak_cmd > 5.0 and peak_hcu > 5.0, (peak_cmd, peak_hcu)
+
+    # compare on it, at the plant's time (see the docstring)
+    scale = run["time_scale"]
+    target = rec
+    if scale != 1.0:
+        target = run["tmp"] / "live-plant-time.log"
+        t0 = frames[0].timestamp
+        with can.Logger(str(target)) as out:
+            for m in frames:
+                m.timestamp = t0 + (m.timestamp - t0) / scale
+                out.on_message_received(m)
+    offline = compare_logs([target], ("yaw-rate",))["logs"][0]["algorithms"]["yaw-rate"]
+    live = gw["interventions"]["yaw-rate"]
+    figures = (f"time scale {scale:g}; frames {len(frames)} (received {len(received)} = plant sent "
+               f"{plant['node']['frames_sent']}, sent {len(sent)}); problems {dict(log.problems_by_kind)}; "
+               f"peak commanded {peak_cmd:.1f} bar, HCU {peak_hcu:.1f} bar; interventions live {live['count']} "
+               f"(activations {live['counts']['activations']}) / compare {offline['interventions']} (activations "
+               f"{offline['intervention_counts']['activations']}, coverage {offline['coverage']:.4f}, "
+               f"{offline['status']})")
+    print(figures)
+    assert live["count"] >= 1
+    assert offline["interventions"] == live["count"], figures
+    return figures
+
+
+def test_run_record_against_the_plant_writes_a_complete_readable_log(tmp_path, vcan_channel, record_property):
+    figures = check_recording(run_loop(tmp_path, ["--channel", vcan_channel]))
+    record_property("figures", figures)
