@@ -9,7 +9,7 @@ The gateway records while `sim-plant run` drives a Sine with Dwell (both slowed 
 - readable: by our LogReader (rcp_gateway.logs.reader) without a structural problem, and by
   python-can's can.LogReader, frame for frame the same;
 - the loop is in it: 0x3A0 commands pressure, the plant's measured wheel pressure follows;
-- compare on it gives the live run's interventions. The recorded stamps are the wall clock,
+- compare on it gives the live run's interventions (the same spans of braking). The recorded stamps are the wall clock,
   so a run slowed by --time-scale N is N times too slow for compare (every input would look
   stale); its time axis is divided by N first, which is the run at the plant's own time.
 
@@ -32,6 +32,7 @@ from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, stop
 MANEUVER_WALL_S = 8.0 * TIME_SCALE + 120.0   # ~6 s of simulated time, slowed, plus the evaluation
 GATEWAY_IDS = (0x3A0, 0x3B0)
 STRUCTURAL = ("parse", "dlc_mismatch", "bad_id", "bad_timestamp", "truncated", "corrupt", "empty")
+SPAN_TOL_S = 0.1           # 20 gateway cycles: a live cycle grid against the log's, plus scheduling
 PLANT_FRAMES = ("WHL_SPD", "SAS_Steering", "IMU_YawRateAccel", "HUB_LateralForce", "HCU_WheelPressure")
 
 
@@ -72,18 +73,24 @@ def check_recording(run: dict) -> str:
     ours = [(m.arbitration_id, bytes(m.data)) for m in frames]
     assert theirs == ours
 
-    sent = [m for m in frames if m.arbitration_id in GATEWAY_IDS]
-    received = [m for m in frames if m.arbitration_id not in GATEWAY_IDS]
+    # the direction is in the log (candump's R/T): every frame the gateway sent, every one it received
+    sent = [m for m in frames if not m.is_rx]
+    received = [m for m in frames if m.is_rx]
     assert len(frames) == gw["record"]["frames"] == side["frames_recorded"]
     assert len(sent) == gw["record"]["sent"] == gw["timing"]["frames_sent"] > 100
-    assert len(received) == gw["record"]["received"] == plant["node"]["frames_sent"] > 1000   # every plant frame
+    assert {m.arbitration_id for m in sent} == set(GATEWAY_IDS)
+    assert len(received) == gw["record"]["received"] == gw["timing"]["frames_received"]
+    # udp_multicast also hands a node its own frames back (vcan does not): those are no plant frame
+    echoes = [m for m in received if m.arbitration_id in GATEWAY_IDS]
+    from_plant = [m for m in received if m.arbitration_id not in GATEWAY_IDS]
+    assert len(from_plant) == plant["node"]["frames_sent"] > 1000        # every frame the plant sent
     codec = Codec()
     ids = {m.arbitration_id for m in frames}
     assert {codec.frame_id(n) for n in PLANT_FRAMES} | set(GATEWAY_IDS) <= ids
     # the loop is in the log: commanded pressure, and the plant's measured pressure following it
     cmd = [codec.decode_raw(m.arbitration_id, bytes(m.data)).values for m in sent if m.arbitration_id == 0x3A0]
     hcu_id = codec.frame_id("HCU_WheelPressure")
-    hcu = [codec.decode_raw(hcu_id, bytes(m.data)).values for m in received if m.arbitration_id == hcu_id]
+    hcu = [codec.decode_raw(hcu_id, bytes(m.data)).values for m in from_plant if m.arbitration_id == hcu_id]
     peak_cmd = max(max(v[k] for k in v if k.startswith("target_pressure")) for v in cmd if v["control_mode"] == 1)
     peak_hcu = max(max(v[k] for k in v if k.startswith("wheel_pressure")) for v in hcu)
     assert peak_cmd > 5.0 and peak_hcu > 5.0, (peak_cmd, peak_hcu)
@@ -91,25 +98,48 @@ def check_recording(run: dict) -> str:
     # compare on it, at the plant's time (see the docstring)
     scale = run["time_scale"]
     target = rec
-    if scale != 1.0:
+    if scale != 1.0 or echoes:
         target = run["tmp"] / "live-plant-time.log"
         t0 = frames[0].timestamp
         with can.Logger(str(target)) as out:
             for m in frames:
+                if m.is_rx and m.arbitration_id in GATEWAY_IDS:
+                    continue                     # an echo (udp_multicast), not on a real bus
                 m.timestamp = t0 + (m.timestamp - t0) / scale
                 out.on_message_received(m)
     offline = compare_logs([target], ("yaw-rate",))["logs"][0]["algorithms"]["yaw-rate"]
     live = gw["interventions"]["yaw-rate"]
-    figures = (f"time scale {scale:g}; frames {len(frames)} (received {len(received)} = plant sent "
-               f"{plant['node']['frames_sent']}, sent {len(sent)}); problems {dict(log.problems_by_kind)}; "
+    figures = (f"time scale {scale:g}; frames {len(frames)} (received {len(from_plant)} = plant sent "
+               f"{plant['node']['frames_sent']}, echoes {len(echoes)}, sent {len(sent)}); problems {dict(log.problems_by_kind)}; "
                f"peak commanded {peak_cmd:.1f} bar, HCU {peak_hcu:.1f} bar; interventions live {live['count']} "
-               f"(activations {live['counts']['activations']}) / compare {offline['interventions']} (activations "
+               f"(coverage {live['coverage']:.4f}) / compare {offline['interventions']} (activations "
                f"{offline['intervention_counts']['activations']}, coverage {offline['coverage']:.4f}, "
                f"{offline['status']})")
+    assert live["count"] >= 1 and offline["interventions"] >= 1, figures
+    # The same interventions: the same spans of braking, on each side's own clock from its first
+    # episode. Counts alone are not compared: two episodes closer than the counter's merge gap
+    # (0.2 s) are one, and a gap that is 0.2 s within a cycle's rounding joins on one side and
+    # not on the other (host, udp_multicast, scale 8: live 4 / compare 3, spans equal to 5 ms).
+    a, b = _spans(live["episodes"]), _spans(offline["episodes"])
+    figures += f"; braking spans live {a} / compare {b}"
     print(figures)
-    assert live["count"] >= 1
-    assert offline["interventions"] == live["count"], figures
+    assert len(a) == len(b), figures
+    for (s1, e1), (s2, e2) in zip(a, b):
+        assert abs(s1 - s2) <= SPAN_TOL_S and abs(e1 - e2) <= SPAN_TOL_S, figures
     return figures
+
+
+def _spans(episodes, join_s: float = 0.3) -> list[tuple[float, float]]:
+    """(start, end) of the braking, from the first episode's start, joined across gaps < join_s."""
+    t0 = episodes[0]["start"]
+    spans: list[list[float]] = []
+    for e in episodes:
+        start, end = e["start"] - t0, e["start"] - t0 + e["duration"]
+        if spans and start - spans[-1][1] < join_s:
+            spans[-1][1] = max(spans[-1][1], end)
+        else:
+            spans.append([start, end])
+    return [(round(x, 3), round(y, 3)) for x, y in spans]
 
 
 def test_run_record_against_the_plant_writes_a_complete_readable_log(tmp_path, vcan_channel, record_property):
