@@ -223,3 +223,19 @@ def test_an_entry_point_resolves_to_its_class_and_is_named_by_it(fake_plugins):
     assert make_controller("test_plugins:GoodEsc").name == "test_plugins:GoodEsc"
     with pytest.raises(AlgorithmError, match="Algorithm.EXTERNAL"):
         make_controller("alias")
+
+
+def test_a_sweep_runs_a_plugin_by_module_class(tmp_path, monkeypatch):
+    """sweep: a plugin in [sweep] algorithms; the built-ins' gain axes are not passed to it."""
+    import tomllib
+
+    from rcp_gateway.studies import sweep
+    monkeypatch.syspath_prepend(str(write_template(tmp_path)))
+    config = sweep.parse_sweep(tomllib.loads(
+        f"[sweep]\nalgorithms = ['{MODULE_CLASS}', 'yaw-rate']\n[vary]\ncontroller.kp = [1.0]\n"), "t.toml")
+    rows = {r["algorithm"]: r for r in sweep.run_sweep(config)["rows"]}
+    mine = rows[MODULE_CLASS]
+    assert mine["error"] is None and mine["interventions"] >= 1 and mine["brake_input_bar_s"] > 10.0
+    assert mine["coverage_status"] == "covered"
+    with pytest.raises(sweep.SweepConfigError, match="no module named 'nosuch'"):
+        sweep.parse_sweep(tomllib.loads("[sweep]\nalgorithms = ['nosuch:Esc']\n[vary]\nmaneuver.mu = [1.0]\n"))

@@ -72,7 +72,7 @@ allocation.method = ["qp", "rule"]
     ("[sweep]\nmode = 'random'\nsamples = 2\n[vary]\nmaneuver.mu = { lo = 0.5, max = 0.9 }", "{ min = .., max = .. }"),
     ("[vary]\nmaneuver.mu_left = [0.3]", "split-mu needs both"),
     ("[sweep]\nalgorithms = ['yaw-rate']\n[vary]\ncontroller.moment_gain = [0.5]", "applies to combined only"),
-    ("[sweep]\nalgorithms = ['fuzzy']\n[vary]\nmaneuver.mu = [1.0]", "unknown 'fuzzy'"),
+    ("[sweep]\nalgorithms = ['fuzzy']\n[vary]\nmaneuver.mu = [1.0]", "unknown algorithm 'fuzzy'"),
     ("[sweep]\nmode = 'grid'\nsamples = 3\n[vary]\nmaneuver.mu = [1.0]", "for mode = \"random\" only"),
     ("[fixed]\nmaneuver.mu = 1.0\n[vary]\nmaneuver.mu = [1.0]", "both in [fixed] and in [vary]"),
     ("[vary]\nvehicle.mass = [100.0]", "sprung_mass must be > 0"),
