@@ -72,9 +72,9 @@ def test_the_template_is_installed_in_the_venv_and_only_there(plugin_venv):
     assert proc.returncode == 0, proc.stderr
     text = " ".join(proc.stdout.split())
     assert f"installed plugins: {EP_NAME} ({MODULE_CLASS})" in text
-    # this Python does not have it: the error names the fix
-    with pytest.raises(AlgorithmError, match=f"unknown algorithm '{EP_NAME}'"):
-        check_algorithm(EP_NAME)
+    if EP_NAME not in registry.installed_plugins():    # (unless you installed the template here)
+        with pytest.raises(AlgorithmError, match=f"unknown algorithm '{EP_NAME}'"):
+            check_algorithm(EP_NAME)
 
 
 @pytest.fixture(scope="module")
