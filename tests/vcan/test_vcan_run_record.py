@@ -27,6 +27,7 @@ import can
 from rcp_gateway.lockstep.compare import compare_logs
 from rcp_gateway.logs.reader import read_log
 from rcp_gateway.wire.codec import Codec
+from rcp_gateway.wire.own_frames import gateway_output_ids
 from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, stop
 
 MANEUVER_WALL_S = 8.0 * TIME_SCALE + 120.0   # ~6 s of simulated time, slowed, plus the evaluation
@@ -78,11 +79,12 @@ def check_recording(run: dict) -> str:
     received = [m for m in frames if m.is_rx]
     assert len(frames) == gw["record"]["frames"] == side["frames_recorded"]
     assert len(sent) == gw["record"]["sent"] == gw["timing"]["frames_sent"] > 100
-    assert {m.arbitration_id for m in sent} == set(GATEWAY_IDS)
+    assert set(GATEWAY_IDS) <= {m.arbitration_id for m in sent} <= gateway_output_ids()
     assert len(received) == gw["record"]["received"] == gw["timing"]["frames_received"]
     # udp_multicast also hands a node its own frames back (vcan does not): those are no plant frame
-    echoes = [m for m in received if m.arbitration_id in GATEWAY_IDS]
-    from_plant = [m for m in received if m.arbitration_id not in GATEWAY_IDS]
+    own = gateway_output_ids()
+    echoes = [m for m in received if m.arbitration_id in own]
+    from_plant = [m for m in received if m.arbitration_id not in own]
     assert len(from_plant) == plant["node"]["frames_sent"] > 1000        # every frame the plant sent
     codec = Codec()
     ids = {m.arbitration_id for m in frames}
@@ -103,7 +105,7 @@ def check_recording(run: dict) -> str:
         t0 = frames[0].timestamp
         with can.Logger(str(target)) as out:
             for m in frames:
-                if m.is_rx and m.arbitration_id in GATEWAY_IDS:
+                if m.is_rx and m.arbitration_id in own:
                     continue                     # an echo (udp_multicast), not on a real bus
                 m.timestamp = t0 + (m.timestamp - t0) / scale
                 out.on_message_received(m)
