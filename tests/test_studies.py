@@ -72,7 +72,7 @@ allocation.method = ["qp", "rule"]
     ("[sweep]\nmode = 'random'\nsamples = 2\n[vary]\nmaneuver.mu = { lo = 0.5, max = 0.9 }", "{ min = .., max = .. }"),
     ("[vary]\nmaneuver.mu_left = [0.3]", "split-mu needs both"),
     ("[sweep]\nalgorithms = ['yaw-rate']\n[vary]\ncontroller.moment_gain = [0.5]", "applies to combined only"),
-    ("[sweep]\nalgorithms = ['fuzzy']\n[vary]\nmaneuver.mu = [1.0]", "unknown 'fuzzy'"),
+    ("[sweep]\nalgorithms = ['fuzzy']\n[vary]\nmaneuver.mu = [1.0]", "unknown algorithm 'fuzzy'"),
     ("[sweep]\nmode = 'grid'\nsamples = 3\n[vary]\nmaneuver.mu = [1.0]", "for mode = \"random\" only"),
     ("[fixed]\nmaneuver.mu = 1.0\n[vary]\nmaneuver.mu = [1.0]", "both in [fixed] and in [vary]"),
     ("[vary]\nvehicle.mass = [100.0]", "sprung_mass must be > 0"),
@@ -240,7 +240,7 @@ def test_report_of_a_run(tmp_path):
     assert cli.main(["simulate", "--algorithm", "yaw-rate", "--json", str(path)]) == 0
     assert cli.main(["report", str(path)]) == 0
     text = path.with_suffix(".html").read_text()
-    assert text.count("data:image/png;base64,") == 1 and "YRR@1.0 s" in text
+    assert text.count("data:image/png;base64,") == 1 and "yaw rate ratio at COS+1.0 s" in text
     bad = tmp_path / "x.json"
     bad.write_text("{}")
     assert cli.main(["report", str(bad)]) == 2

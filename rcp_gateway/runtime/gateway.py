@@ -4,11 +4,12 @@ Each cycle drains what arrived and hands every message to its one input source
 (`inputs.sources.InputSource`: our own bus by default, `NativeSource`, whose decoder is the
 codec; a foreign car's bus through a signal map), the one decode path into the gateway, builds the controllers' inputs from the
 sensor snapshot, steps the active controller (and any shadow controllers, which
-command nothing), and sends 0x3A0 and the status frame. The loop does not know the
+command nothing), and sends 0x3A0 (with 0x3A1, the machines' torque targets, on a car
+with electric machines) and the status frame. The loop does not know the
 transport (any python-can bus) nor the clock (real or lockstep): both are handed in.
 
 Safe state (documented in docs/reliability.md): Control Mode passive, all target
-pressures zero. It is commanded whenever an input the active controller needs is
+pressures zero (and zero machine torque). It is commanded whenever an input the active controller needs is
 stale, when the controller reports a fault, raises, or returns a command outside its
 limits. Nothing here lets an exception out of a cycle.
 """
@@ -22,7 +23,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from rcp_gateway.algorithms import ALGORITHMS, make_controller
+from rcp_gateway.algorithms import make_controller
+from rcp_gateway.algorithms.registry import check_algorithm
 from rcp_gateway.algorithms.interface import (IMPLAUSIBLE_BIT, INCONSISTENT_BIT, INPUT_FAULTS, EscCommand, EscController,
                                              fields_concerned, passive_command)
 from rcp_gateway.algorithms.interventions import InterventionCounter, engaged_of
@@ -81,8 +83,7 @@ class GatewayConfig:
         if not lo <= self.rate_hz <= hi:
             raise ValueError(f"gateway rate {self.rate_hz} Hz outside {lo:.0f}-{hi:.0f} Hz")
         for name in (self.algorithm, *self.shadows):
-            if name not in ALGORITHMS:
-                raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+            check_algorithm(name)          # a ValueError (AlgorithmError) with one line
         if self.algorithm in self.shadows or len(set(self.shadows)) != len(self.shadows):
             raise ValueError("a shadow algorithm must differ from the active one and from each other")
         if not 1.0 <= self.timeout_factor <= 100.0:
