@@ -205,3 +205,25 @@ def test_run_record_sigterm_closes_the_recording(tmp_path):
     assert proc.returncode == 0, err
     side = json.loads(Path(str(path) + ".json").read_text())
     assert side["verification"]["ok"] and side["frames_recorded"] == side["configuration"]["frames_sent"] > 100
+
+
+def test_live_tap_logs_received_frames_as_received_whatever_the_transport_marks(tmp_path):
+    """SocketCAN marks a frame another process on the same host sent is_rx=False
+    (MSG_DONTROUTE); the gateway received it, so the log says R (found in the vcan guest:
+    every plant frame was logged T)."""
+    from rcp_gateway.logs.reader import read_log
+    from rcp_gateway.logs.recorder import LiveTap
+    got = []
+    tap = LiveTap(got.append, "vcan0")
+    local = can.Message(timestamp=1.0, arbitration_id=0x2A1, data=bytes(8), is_rx=False, channel="vcan0")
+    tap.on_received(local)
+    tap.on_sent(can.Message(arbitration_id=0x3A0, data=bytes(8)))
+    tap.close()
+    assert local.is_rx is False                      # the bus's object is not changed
+    by_id = {m.arbitration_id: m for m in got}
+    assert by_id[0x2A1].is_rx is True and by_id[0x3A0].is_rx is False
+    path = tmp_path / "d.log"
+    with can.Logger(str(path)) as log:
+        for m in got:
+            log.on_message_received(m)
+    assert {m.arbitration_id: m.is_rx for m in read_log(path)} == {0x2A1: True, 0x3A0: False}

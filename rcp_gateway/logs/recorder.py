@@ -322,9 +322,13 @@ class LiveTap:
 
     def on_received(self, msg: can.Message) -> None:
         self.received += 1
-        if msg.channel is None:
+        # the log's direction (candump R/T, ASC Rx/Tx) is the gateway's: SocketCAN marks a frame
+        # sent by another process on the same host is_rx=False (MSG_DONTROUTE: "created on the
+        # local host"), so on vcan every plant frame would be logged as transmitted
+        if msg.channel is None or not msg.is_rx:
             msg = copy.copy(msg)
-            msg.channel = self.channel
+            msg.channel = self.channel if msg.channel is None else msg.channel
+            msg.is_rx = True
         self._push(msg)
 
     def on_sent(self, msg: can.Message) -> None:
