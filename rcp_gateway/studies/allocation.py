@@ -121,12 +121,8 @@ def run_point(point: Point, amplitude_deg: float = 150.0, speed_kph: float = 80.
 
 
 @dataclass(frozen=True)
-class EscPoint:
-    label: str
-    vehicle: str
-    dynamic: bool
-    brake_weight: float | None = None
-    motor_weight: float | None = None
+class EscPoint(Point):
+    """A point of the ESC loop: the same weights, run through the project's ESC."""
     algorithm: str = "yaw-rate"
 
 
