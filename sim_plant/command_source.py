@@ -53,6 +53,7 @@ class CommandSourceMonitor:
         self._last_t = -1.0
         self._in_cycle: set[tuple] = set()        # distinct commands since the last status
         self._counter: int | None = None
+        self._settled = False                     # check() found nothing to do since the last arrival
         self.duplicates = 0
         self.conflict_cycles = 0
         self.episodes: list[Episode] = []
@@ -68,6 +69,7 @@ class CommandSourceMonitor:
             self._commands.append(t)
         self._last, self._last_t = content, t
         self._in_cycle.add(content)
+        self._settled = False
 
     def status(self, cycle_counter: int, t: float) -> None:
         self._statuses.append(t)
@@ -77,12 +79,23 @@ class CommandSourceMonitor:
             self._conflicts.append(t)
         self._counter = cycle_counter
         self._in_cycle = set()
+        self._settled = False
 
     def check(self, t: float) -> bool:
         """Update and return the condition at time t."""
+        edge = t - self.window
+        if self._settled:
+            # Nothing arrived since the last check: unless a time leaves the window, the
+            # queues are as the last check left them, and a second check on the same queues
+            # changes nothing (an episode it starts or ends would have been started or ended
+            # by the first). This is most ticks of the plant node.
+            c, s, k = self._commands, self._statuses, self._conflicts
+            if not ((c and c[0] <= edge) or (s and s[0] <= edge) or (k and k[0] <= edge)):
+                return self.ambiguous
         for q in (self._commands, self._statuses, self._conflicts):
-            while q and q[0] <= t - self.window:
+            while q and q[0] <= edge:
                 q.popleft()
+        self._settled = True
         expected = max(self.WINDOW_CYCLES, len(self._statuses))
         reason = ("conflict" if len(self._conflicts) >= self.CONFLICT_CYCLES
                   else "rate" if len(self._commands) > self.RATE_FACTOR * expected else None)

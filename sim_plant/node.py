@@ -63,9 +63,16 @@ class NodeCounters:
 
 class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, plant: Plant, frames: tuple[str, ...] | None = None,
-                 start: float = 0.0, sensor_faults=()):
-        """sensor_faults: sensors.SensorFault (or specs): sensors wrong inside their range."""
+                 start: float = 0.0, sensor_faults=(), defer_steps: bool = False):
+        """sensor_faults: sensors.SensorFault (or specs): sensors wrong inside their range.
+        defer_steps: a tick with nothing to send and no command leaves the plant where it
+        is; its step runs in one compiled call with the later ones, before the next command
+        or frame needs the plant (the same steps in the same order: the same bits). For a
+        caller that reads the plant only through the bus, catch_up() at the end, and the
+        truth through Plant.record_truth (lockstep runs without tick hooks)."""
         self.bus, self.codec, self.plant = bus, codec, plant
+        self.defer_steps = defer_steps
+        self._owed: float | None = None                  # deferred: the plant is due at this tick's time
         self.sensor_faults = SensorFaults(sensor_faults) if sensor_faults else None
         has_motors = plant.vehicle.motors is not None
         if frames is None:
@@ -90,8 +97,18 @@ class PlantNode:
     def tick(self, t: float) -> None:
         self._receive(t)
         self._check_command_source(t)
+        if self.defer_steps and self._next_due > t + 1e-9:
+            self._owed = t      # nothing due to send (_send_due would return at once): step later
+            return
         self.plant.advance_to(t)
+        self._owed = None
         self._send_due(t)
+
+    def catch_up(self) -> None:
+        """Run the deferred steps (defer_steps): the plant then is where tick() left it."""
+        if self._owed is not None:
+            self.plant.advance_to(self._owed)
+            self._owed = None
 
     def _receive(self, t: float) -> None:
         while True:
@@ -121,6 +138,7 @@ class PlantNode:
                 if src.check(t):
                     self.counters.commands_ignored += 1
                 else:
+                    self.catch_up()   # the steps of the ticks before ran with the command before
                     self.plant.command(target, v["control_mode"], t)
                 self.counters.commands_received += 1
                 self.last_command_t = t
@@ -130,6 +148,7 @@ class PlantNode:
                 src.status(int(frame.values["cycle_counter"]), t)
                 src.check(t)
             if src.ambiguous and not was_ambiguous:
+                self.catch_up()
                 self.plant.command((0.0, 0.0, 0.0, 0.0), MODE_PASSIVE, t)   # release: see the docstring
                 self.counters.conditions[CONDITION] += 1
 
@@ -140,6 +159,7 @@ class PlantNode:
             self.counters.motor_commands_rejected += 1     # the machines' timeout keeps running
             return
         v = frame.values
+        self.catch_up()
         self.plant.command_motors(tuple(v[f"motor_target_torque_{w}"] for w in WHEELS), t)
         self.counters.motor_commands_received += 1
 

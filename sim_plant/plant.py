@@ -24,6 +24,7 @@ from .sensors import CHANNELS, MEASUREMENT_NAMES, SensorConfig, build_sensor_arr
 __all__ = ["Plant", "PlantConfig", "SensorConfig", "simulate_open_loop", "TRUTH_NAMES", "MEASUREMENT_NAMES"]
 
 _BLOCK = 2048          # steps per noise / steering block
+_REC_ROWS = 256        # steps per kernel call while recording the truth (record_truth)
 _NUMBER = (int, float, np.floating, np.integer)
 
 
@@ -90,6 +91,8 @@ class Plant:
         self._noise = np.zeros((_BLOCK, len(CHANNELS)))
         self._no_rec = (np.zeros((0, NT)), np.zeros((0, len(CHANNELS))), np.zeros(1, dtype=np.int64))
         self._last_eval = np.zeros(2 * V.NX + V.NU + 1)   # run_steps' reuse of its last output evaluation
+        self._rec_index = None        # record_truth(): which truth entries to keep after every step
+        self._rec_rows: list[np.ndarray] = []
 
     # --- time ---------------------------------------------------------------------------
     @property
@@ -110,18 +113,28 @@ class Plant:
         target = int(math.floor(t / self.dt + 1e-6))
         if target < self._i:
             raise ValueError(f"advance_to: t = {t} is before the plant time {self.t}")
-        rt, rm, rp = self._no_rec if _rec is None else _rec
+        keep = self._rec_index is not None and _rec is None
+        if keep:     # record_truth(): the kernel copies the truth of every step into the buffer
+            rt, rm, rp = self._rec_buf
+            _rec_every = 1
+        else:
+            rt, rm, rp = self._no_rec if _rec is None else _rec
         s = self._s
         while self._i < target:
             if self._i >= self._blk_start + _BLOCK:
                 self._new_block(self._i)
             n = min(target, self._blk_start + _BLOCK) - self._i
+            if keep:
+                n = min(n, _REC_ROWS)
+                rp[0] = 0
             run_steps(self._i, n, self.dt, self._x, self._p, self._drive_share, self._drv,
                       self._swa, self._blk_start, self._noise, self._blk_start,
                       self._pressure, self._hbuf, self._cmd, self._hp,
                       self._mtorque, self._mbuf, self._mcmd, self._mp, self._truth,
                       s.ch_int, s.ch_f, s.ch_state, s.ch_ring, s.held, s.g_f, s.g_delay_steps,
                       _rec_every, rt, rm, rp, self._last_eval)
+            if keep:
+                self._rec_rows.append(rt[:n, self._rec_index])   # (a copy: the buffer is reused)
             self._i += n
 
     # --- HCU ----------------------------------------------------------------------------
@@ -192,6 +205,21 @@ class Plant:
     def truth(self) -> dict:
         """True state at self.t, keys as kernel.TRUTH_NAMES."""
         return dict(zip(TRUTH_NAMES, self._truth.tolist()))
+
+    def record_truth(self, index) -> None:
+        """From now on keep the true state after every step, at the positions `index` of
+        kernel.TRUTH_NAMES (recorded_truth() returns them): the same rows as truth_values()
+        after each step, copied by the compiled loop, so that advance_to() may cover many
+        steps in one call (the lockstep node's deferred steps) and still record each one."""
+        self._rec_index = np.asarray(index, dtype=np.intp)
+        self._rec_rows = []
+        self._rec_buf = (np.empty((_REC_ROWS, NT)), np.empty((_REC_ROWS, len(CHANNELS))), np.zeros(1, dtype=np.int64))
+
+    def recorded_truth(self) -> np.ndarray:
+        """The rows kept since record_truth(): one per step, (steps, len(index))."""
+        if not self._rec_rows:
+            return np.zeros((0, len(self._rec_index)))
+        return np.concatenate(self._rec_rows)
 
     def truth_values(self, index) -> np.ndarray:
         """The true state at self.t at the positions `index` of kernel.TRUTH_NAMES (a new

@@ -441,8 +441,8 @@ def thesis_indexes(t, x, y, yaw, yaw_rate, steering_wheel_angle, *, bos=None, co
         xr, yr = xr[::step], yr[::step]
         tw = np.arange(t_bos, t_end + 1e-9, 0.01)
         xw, yw, pw = np.interp(tw, t, x), np.interp(tw, t, y), np.interp(tw, t, psi)
-        out["path_departure_m"] = max(_distance_to_polyline(float(px), float(py), xr, yr)
-                                      for px, py in zip(xw, yw))
+        # (max of a list in point order: the same pick as max() over one call per point, NaN included)
+        out["path_departure_m"] = max(_distances_to_polyline(xw, yw, xr, yr).tolist())
         # The body's footprint: the farthest of its four corners from the same path, less the
         # half width (a car on the path, straight ahead, scores 0). A car that spins swings its
         # ends across the road while its CG may stay near the path. The path is continued
@@ -452,11 +452,40 @@ def thesis_indexes(t, x, y, yaw, yaw_rate, steering_wheel_angle, *, bos=None, co
         xb = np.concatenate((float(np.interp(t_bos, t, x)) + back * math.cos(psi_b), xr))
         yb = np.concatenate((float(np.interp(t_bos, t, y)) + back * math.sin(psi_b), yr))
         half_width = max(abs(cy) for _cx, cy in corners)
-        c, sn = np.cos(pw), np.sin(pw)
-        out["body_departure_m"] = max(
-            _distance_to_polyline(float(px + cx * ci - cy * si), float(py + cx * si + cy * ci), xb, yb)
-            for px, py, ci, si in zip(xw, yw, c, sn) for cx, cy in corners) - half_width
+        c, sn = np.cos(pw)[:, None], np.sin(pw)[:, None]
+        cx = np.array([float(k[0]) for k in corners])
+        cy = np.array([float(k[1]) for k in corners])
+        # every corner of every point, rows in (point, corner) order: px + cx ci - cy si, ...
+        bx = (xw[:, None] + cx * c - cy * sn).ravel()
+        by = (yw[:, None] + cx * sn + cy * c).ravel()
+        out["body_departure_m"] = max(_distances_to_polyline(bx, by, xb, yb).tolist()) - half_width
         out["path_departure_window_s"] = [t_bos, t_end]
+    return out
+
+
+_GRID = 1 << 18      # elements per block of _distances_to_polyline (a few MB per temporary)
+
+
+def _distances_to_polyline(px: np.ndarray, py: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """_distance_to_polyline of every point (px[i], py[i]), as an array. The same elementwise
+    operations, on a (points, segments) grid in blocks of rows instead of one call per
+    point (numpy's elementwise arithmetic, hypot and min do not depend on the array's
+    shape: the same numbers, bit for bit; tests/test_evaluation.py compares the two)."""
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    if xs.size == 1:
+        return np.array([_distance_to_polyline(float(a), float(b), xs, ys) for a, b in zip(px, py)])
+    ax, ay_ = xs[:-1], ys[:-1]
+    dx, dy = np.diff(xs), np.diff(ys)
+    l2 = dx * dx + dy * dy
+    segment = l2 > 0
+    out = np.empty(px.size)
+    rows = max(1, _GRID // ax.size)
+    for i in range(0, px.size, rows):
+        qx, qy = px[i:i + rows, None], py[i:i + rows, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = np.where(segment, ((qx - ax) * dx + (qy - ay_) * dy) / l2, 0.0)
+        u = np.clip(u, 0.0, 1.0)
+        out[i:i + rows] = np.min(np.hypot(ax + u * dx - qx, ay_ + u * dy - qy), axis=1)
     return out
 
 

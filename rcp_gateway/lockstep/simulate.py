@@ -144,7 +144,9 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
                 "gateway": FaultyBus(gw_bus, faults, clock, seed=f"{seed}:gateway", direction="tx", inject=False),
                 "plant": FaultyBus(plant_bus, faults, clock, seed=f"{seed}:plant", direction="tx", inject=True)}
             gw_bus, plant_bus = fault_buses["gateway"], fault_buses["plant"]
-        node = PlantNode(plant_bus, Codec(), plant, sensor_faults=sensor_faults)
+        # Without tick hooks nothing reads the plant but through the bus, so the node may run the
+        # steps of ticks with nothing to send in one call, later (PlantNode: same steps, same bits).
+        node = PlantNode(plant_bus, Codec(), plant, sensor_faults=sensor_faults, defer_steps=not tick_hooks)
         controller = make_controller(algorithm, controller_vehicle, **(controller_options or {}))
         service = None
         if xcp is not None:
@@ -152,13 +154,11 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
             service = XcpService(Registry(controller, vehicle=controller_vehicle), xcp, rate_hz=rate_hz)
         gateway = Gateway(gw_bus, Codec(), gateway_config, clock, vehicle=controller_vehicle,
                           controller=controller, xcp=service)
-        truth_rows = []
         keys = truth_keys(vehicle_params)
-        truth_index = np.array([TRUTH_INDEX[k] for k in keys])
+        plant.record_truth([TRUTH_INDEX[k] for k in keys])    # one row per plant step = per tick
 
         def on_tick(t: float) -> None:
             node.tick(t)
-            truth_rows.append(plant.truth_values(truth_index))
             for hook in tick_hooks:
                 hook(t, node, gateway)
             if tap is not None:
@@ -171,14 +171,15 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
             clock.on_tick(lambda t, fb=fb: fb.pump())
         wall0, cpu0 = time.perf_counter(), time.process_time()
         gateway.run(duration=man.duration)
+        node.catch_up()       # the steps of the last ticks
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     finally:
         for bus in (gw_bus, plant_bus, tap):
             if bus is not None:
                 bus.shutdown()
 
-    rows = np.array(truth_rows, dtype=float).reshape(len(truth_rows), len(keys))
-    truth = {k: rows[:, i].copy() for i, k in enumerate(keys)} if truth_rows else {}
+    rows = plant.recorded_truth()
+    truth = {k: rows[:, i].copy() for i, k in enumerate(keys)} if len(rows) else {}
     gw = _gateway_history(gateway)
     history = dict(truth)
     history["yaw_rate_ref"] = driver_reference(truth, controller_vehicle)

@@ -1,0 +1,73 @@
+"""Lockstep speed-ups that must not change a bit (issue 14): each is compared here with the
+plain way it replaces."""
+import numpy as np
+import pytest
+
+from rcp_gateway.evaluation import metrics
+from rcp_gateway.lockstep.simulate import simulate
+from sim_plant.command_source import CommandSourceMonitor
+
+
+def test_distances_to_polyline_same_bits_as_one_call_per_point(monkeypatch):
+    rng = np.random.default_rng(1)
+    for trial in range(120):
+        n_seg, n_pts = int(rng.integers(1, 200)), int(rng.integers(1, 150))
+        xs, ys = np.cumsum(rng.normal(size=n_seg)), np.cumsum(rng.normal(size=n_seg))
+        if trial % 5 == 0:
+            xs[::7], ys[::7] = xs[0], ys[0]            # repeated points: segments of length 0
+        if trial % 11 == 0:
+            xs[3 % n_seg] = np.nan
+        px, py = 10 * rng.normal(size=n_pts), 10 * rng.normal(size=n_pts)
+        if trial % 13 == 0:
+            px[0] = np.nan
+        monkeypatch.setattr(metrics, "_GRID", int(rng.choice([1 << 18, 64, 7])))   # blocks of rows
+        one_by_one = np.array([metrics._distance_to_polyline(float(a), float(b), xs, ys) for a, b in zip(px, py)])
+        assert metrics._distances_to_polyline(px, py, xs, ys).tobytes() == one_by_one.tobytes()
+
+
+def _run(**kw):
+    frames = []
+    r = simulate("sine-with-dwell", "yaw-rate", maneuver_params={"amplitude_deg": 270.0},
+                 bus_listeners=(lambda m: frames.append((m.arbitration_id, bytes(m.data), m.timestamp)),), **kw)
+    return r, frames
+
+
+def test_deferred_plant_steps_same_as_a_step_per_tick():
+    """Without tick hooks the node runs the plant's steps of idle ticks later, in one call; a
+    hook that does nothing makes it step every tick: frames and truth must be the same."""
+    deferred, f1 = _run()
+    eager, f2 = _run(tick_hooks=(lambda t, node, gw: None,))
+    assert f1 == f2
+    assert deferred.truth.keys() == eager.truth.keys()
+    for k in deferred.truth:
+        assert deferred.truth[k].tobytes() == eager.truth[k].tobytes(), k
+
+
+class _PlainMonitor(CommandSourceMonitor):
+    """check() without the shortcut for a check on unchanged queues."""
+    def check(self, t):
+        self._settled = False
+        return super().check(t)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_command_source_check_shortcut_changes_nothing(seed):
+    rng = np.random.default_rng(seed)
+    a, b = CommandSourceMonitor(0.005), _PlainMonitor(0.005)
+    counter = 0
+    for k in range(4000):
+        t = k * 1e-3
+        events = []
+        if rng.random() < 0.25:
+            events.append(("command", (float(rng.integers(0, 3)),) * 4 + (1,)))
+        if rng.random() < 0.2:
+            counter = (counter + int(rng.integers(1, 3))) % 65536
+            events.append(("status", counter))
+        for kind, arg in events:
+            for m in (a, b):
+                getattr(m, kind)(arg, t)
+            assert a.check(t) == b.check(t)
+        assert a.check(t) == b.check(t)
+        assert (a.ambiguous, a.duplicates, a.conflict_cycles) == (b.ambiguous, b.duplicates, b.conflict_cycles)
+    assert [e.to_dict() for e in a.episodes] == [e.to_dict() for e in b.episodes]
+    assert a.episodes, "the random traffic should have made the source ambiguous at least once"
