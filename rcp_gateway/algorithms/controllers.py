@@ -269,9 +269,15 @@ class _EscBase:
                          fz, fy) -> float:
         """Largest |Mz| the brakes can give in direction `sign` (position limits, tyre bound,
         no rate limit): the saturation the back-calculation unwinds against."""
-        up = self.allocator.static_upper(steer_state, fz, fy)
-        eff = effectiveness(self.vehicle, delta)[2]
-        return float(sum(max(0.0, sign * e) * u for e, u in zip(eff, up)))
+        up = self.allocator.static_upper(steer_state, fz, fy).tolist()
+        eff = effectiveness(self.vehicle, delta)[2].tolist()
+        # Plain floats (numpy's scalars cost more than the work): sum(max(0, sign e) u) summed
+        # left to right from 0.0, as sum() did over the numpy scalars: the same roundings.
+        cap = 0.0
+        for e, u in zip(eff, up):
+            se = sign * e
+            cap += (se if se > 0.0 else 0.0) * u           # max(0.0, se) * u
+        return cap
 
     # -- the step -----------------------------------------------------------------
     def step(self, inputs: EscInputs, dt: float) -> EscCommand:
@@ -336,9 +342,12 @@ class _EscBase:
             self._after_allocation(demand, unsat, dt)
         else:
             rel = self.allocator.cfg.release_rate_bar_per_s * dt
-            pressure = tuple(max(0.0, p - rel) for p in self._pressure)
-        pmax = v.max_pressure_bar
-        pressure = tuple(min(max(float(p), 0.0), pmax) for p in pressure)
+            p0, p1, p2, p3 = self._pressure
+            p0, p1, p2, p3 = p0 - rel, p1 - rel, p2 - rel, p3 - rel
+            # max(0.0, p) written out (what builtin max does: the later one only if greater)
+            pressure = (p0 if p0 > 0.0 else 0.0, p1 if p1 > 0.0 else 0.0,
+                        p2 if p2 > 0.0 else 0.0, p3 if p3 > 0.0 else 0.0)
+        pressure = _clamp4(pressure, v.max_pressure_bar)
         self._pressure = pressure
         if blender is not None and not self._active:
             # no intervention: the machines go to zero torque at once (their own rate limit
@@ -347,7 +356,10 @@ class _EscBase:
                 pressure[m.wheel] * v.torque_per_bar[m.wheel] if m.kind == "brake" else 0.0
                 for m in blender.actuators])
         self._motor = motor
-        commanding = any(p > 0.0 for p in pressure) or any(t != 0.0 for t in motor)
+        p0, p1, p2, p3 = pressure
+        m0, m1, m2, m3 = motor
+        commanding = (p0 > 0.0 or p1 > 0.0 or p2 > 0.0 or p3 > 0.0
+                      or m0 != 0.0 or m1 != 0.0 or m2 != 0.0 or m3 != 0.0)
         diag = {
             "speed": vx, "road_wheel_angle": delta,
             "yaw_rate_ref": ref.yaw_rate_ref, "yaw_rate_ref_linear": ref.yaw_rate_linear,
@@ -367,6 +379,20 @@ class _EscBase:
 
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         raise NotImplementedError
+
+
+def _clamp4(pressure, pmax: float) -> tuple[float, float, float, float]:
+    """min(max(float(p), 0.0), pmax) of each of the four pressures, written out: builtin max and
+    min keep the first argument unless the second is greater / smaller, so do these (NaN, -0.0
+    and all); a plain float comes out whatever came in (numpy scalars from the allocation)."""
+    p0, p1, p2, p3 = pressure
+    p0, p1, p2, p3 = float(p0), float(p1), float(p2), float(p3)
+    p0 = 0.0 if 0.0 > p0 else p0
+    p1 = 0.0 if 0.0 > p1 else p1
+    p2 = 0.0 if 0.0 > p2 else p2
+    p3 = 0.0 if 0.0 > p3 else p3
+    return (pmax if pmax < p0 else p0, pmax if pmax < p1 else p1,
+            pmax if pmax < p2 else p2, pmax if pmax < p3 else p3)
 
 
 def _first_order(state: float, target: float, dt: float, tau: float) -> float:
@@ -391,8 +417,10 @@ def estimated_normal_loads(vehicle: ControllerVehicleParams, longitudinal_accel:
     lat = m * lateral_accel * h                     # > 0 in a left turn: the right wheels gain
     d_f = lat * (b / L) / v.track_front
     d_r = lat * (a / L) / v.track_rear
-    return (max(0.5 * front - d_f, 0.0), max(0.5 * front + d_f, 0.0),
-            max(0.5 * rear - d_r, 0.0), max(0.5 * rear + d_r, 0.0))
+    fl, fr, rl, rr = 0.5 * front - d_f, 0.5 * front + d_f, 0.5 * rear - d_r, 0.5 * rear + d_r
+    # max(x, 0.0) written out (the second only if greater, as builtin max)
+    return (0.0 if 0.0 > fl else fl, 0.0 if 0.0 > fr else fr,
+            0.0 if 0.0 > rl else rl, 0.0 if 0.0 > rr else rr)
 
 
 class _YawRateChannel(_EscBase):
@@ -471,8 +499,12 @@ class YawRateEsc(_YawRateChannel):
         ay = inputs.lateral_accel if "lateral_accel" in usable else vx * inputs.yaw_rate
         fz = estimated_normal_loads(self.vehicle, ax, ay)
         # Each tyre's side force in use, quasi-statically: its share of the load times ay/g.
-        fy = tuple(f * ay / G for f in fz)
-        diag.update({f"normal_force_estimate_{w}": f for w, f in zip(("fl", "fr", "rl", "rr"), fz)})
+        f0, f1, f2, f3 = fz
+        fy = (f0 * ay / G, f1 * ay / G, f2 * ay / G, f3 * ay / G)
+        diag["normal_force_estimate_fl"] = f0
+        diag["normal_force_estimate_fr"] = f1
+        diag["normal_force_estimate_rl"] = f2
+        diag["normal_force_estimate_rr"] = f3
         return Law(m + self._integral, want, quiet, 1.0, inputs.yaw_rate, self.gains.error_base,
                    fz, fy, e, diag)
 
@@ -493,10 +525,21 @@ class _Lagged:
         if q is None:
             self.q = q = [f_req, r_req, f_req, r_req]
         else:
-            q[0] = _first_order(q[0], f_req, dt, g.force_sensor_lag)
-            q[1] = _first_order(q[1], r_req, dt, g.force_sensor_lag)
-            q[2] = _first_order(q[2], q[0], dt, g.force_filter_time)
-            q[3] = _first_order(q[3], q[1], dt, g.force_filter_time)
+            # _first_order written out: its gain dt / (tau + dt) once per lag (the same value)
+            tau = g.force_sensor_lag
+            if tau > 0:
+                k = dt / (tau + dt)
+                q[0] = q[0] + k * (f_req - q[0])
+                q[1] = q[1] + k * (r_req - q[1])
+            else:
+                q[0], q[1] = f_req, r_req
+            tau = g.force_filter_time
+            if tau > 0:
+                k = dt / (tau + dt)
+                q[2] = q[2] + k * (q[0] - q[2])
+                q[3] = q[3] + k * (q[1] - q[3])
+            else:
+                q[2], q[3] = q[0], q[1]
         return q[2], q[3]
 
 

@@ -175,15 +175,15 @@ def screen_inputs(inputs: EscInputs, required: frozenset[str],
     """
     if not isinstance(dt, (int, float)) or not math.isfinite(dt) or not 0.0 < dt <= 0.1:
         return "bad_dt", frozenset()
-    flagged: set[str] = set()
-    for fault in inputs.faults:
-        flagged |= fields_concerned(fault)
+    flagged: frozenset[str] | set[str] = _NONE_FLAGGED
+    if inputs.faults:
+        flagged = set()
+        for fault in inputs.faults:
+            flagged |= fields_concerned(fault)
     usable = []
-    for name, lo, hi in _SCREENED:
-        if optional is not None and name not in required and name not in optional:
-            continue              # not an input of this controller: never looked at
+    for name, lo, hi, is_required in _screening_plan(required, optional):
         value = getattr(inputs, name)
-        if name in required:
+        if is_required:
             if name in flagged:
                 return f"stale_{name}", frozenset()
             if value is None:
@@ -198,6 +198,30 @@ def screen_inputs(inputs: EscInputs, required: frozenset[str],
             if bad is None and name not in flagged:
                 usable.append(name)
     return None, frozenset(usable)
+
+
+_NONE_FLAGGED: frozenset[str] = frozenset()
+_PLANS: dict = {}
+
+
+def _screening_plan(required, optional) -> tuple:
+    """The fields screen_inputs looks at for this (required, optional) pair, in INPUT_FIELDS
+    order (the order decides which fault is named first), each with its range and whether it
+    is required. Decided once per pair, not every cycle (a controller's sets are constants);
+    a pair that cannot be a dict key (plain sets) is planned on each call."""
+    try:
+        return _PLANS[required, optional]
+    except KeyError:
+        pass
+    except TypeError:       # unhashable: plan without keeping it
+        return _make_plan(required, optional)
+    plan = _PLANS[required, optional] = _make_plan(required, optional)
+    return plan
+
+
+def _make_plan(required, optional) -> tuple:
+    return tuple((name, lo, hi, name in required) for name, lo, hi in _SCREENED
+                 if optional is None or name in required or name in optional)
 
 
 _SCREENED = tuple((name, *PHYSICAL_RANGE[name]) for name in INPUT_FIELDS)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .vehicle import ControllerVehicleParams
 
@@ -53,8 +54,9 @@ class SpeedEstimator:
         return self.speed
 
 
-@dataclass(frozen=True)
-class ReferenceState:
+class ReferenceState(NamedTuple):
+    """One step's reference (a named tuple: built every cycle, and cheaper than a frozen
+    dataclass to build; read-only all the same)."""
     yaw_rate_ref: float       # rad/s, bounded
     yaw_accel_ref: float      # rad/s2, d(yaw_rate_ref)/dt
     yaw_rate_linear: float    # rad/s, before the friction bound
@@ -82,6 +84,8 @@ class ReferenceModel:
         self._prev_ref: float | None = None
         self._init = False
         self._delta: float | None = None
+        self._at_speed: tuple | None = None   # (vx, cfg, vehicle, terms): see _speed_terms
+        self._at_step: tuple | None = None    # (terms, dt, coefficients): see _step_terms
 
     def reset(self) -> None:
         self._vy = 0.0
@@ -128,14 +132,45 @@ class ReferenceModel:
         den = max(den, 0.1 * self.v.wheelbase)
         return vx * delta / den
 
-    def update(self, delta: float, vx: float, dt: float) -> ReferenceState:
-        cfg = self.cfg
-        L = self.v.wheelbase
+    def _speed_terms(self, vx: float) -> tuple:
+        """What update() computes from the speed, the config and the vehicle alone: kept while
+        these stay the same (the speed estimate moves in steps of the wheel speeds' resolution
+        and holds for several cycles; the evaluation's reference runs at one speed). The same
+        expressions as before, evaluated once instead of every cycle: bit for bit the same."""
+        cfg, v = self.cfg, self.v
+        L = v.wheelbase
         mu_g = cfg.friction * G
         vxc = max(vx, cfg.min_speed)
         r_limit = cfg.yaw_limit_factor * mu_g / vxc
         beta_limit = math.atan(cfg.sideslip_limit_factor * mu_g)
-        r_ss = self.steady_state(delta, vx)
+        # steady_state()'s denominator
+        ss_den = max(L + v.understeer_gradient * vx * vx, 0.1 * L)
+        if vx < cfg.min_speed:
+            return r_limit, beta_limit, ss_den, None, None
+        k_model = self.model_understeer_gradient()
+        scale = (L + k_model * vx * vx) / max(L + v.understeer_gradient * vx * vx, 0.1 * L)
+        return r_limit, beta_limit, ss_den, self._matrices(vx), scale
+
+    def _step_terms(self, matrices: tuple, dt: float) -> tuple:
+        """The trapezoidal step's coefficients for these matrices and dt (kept like the speed
+        terms: dt is one of a few values cycle after cycle)."""
+        a11, a12, a21, a22, b1, b2 = matrices
+        h = 0.5 * dt
+        m11, m12, m21, m22 = 1 - h * a11, -h * a12, -h * a21, 1 - h * a22
+        det = m11 * m22 - m12 * m21
+        return (1 + h * a11, h * a12, dt * b1, h * a21, 1 + h * a22, dt * b2,
+                m11, m12, m21, m22, det)
+
+    def update(self, delta: float, vx: float, dt: float) -> ReferenceState:
+        cfg = self.cfg
+        L = self.v.wheelbase
+        # (vx != kept vx is also true for NaN: then nothing is kept. A signed zero cannot
+        # matter: the terms of vx = +-0 are the same, and vx * delta is computed here.)
+        at = self._at_speed
+        if at is None or vx != at[0] or cfg is not at[1] or self.v is not at[2]:
+            at = self._at_speed = (vx, cfg, self.v, self._speed_terms(vx))
+        r_limit, beta_limit, ss_den, matrices, scale = at[3]
+        r_ss = vx * delta / ss_den            # steady_state(delta, vx)
         delta = self._tyre_lag(delta, vx, dt)
         if vx < cfg.min_speed:
             # Standstill/creep: kinematic steering, no dynamics worth modelling.
@@ -143,23 +178,23 @@ class ReferenceModel:
             r_lin = r_ss
             beta_lin = 0.0
         else:
-            a11, a12, a21, a22, b1, b2 = self._matrices(vx)
             if not self._init:
                 # Start in steady state for the current input: no start-up transient.
+                a11, a12, a21, a22, b1, b2 = matrices
                 det = a11 * a22 - a12 * a21
                 self._vy = -(a22 * b1 - a12 * b2) * delta / det
                 self._r = -(-a21 * b1 + a11 * b2) * delta / det
             else:
-                h = 0.5 * dt
-                # (I - hA) x+ = (I + hA) x + dt B u
-                m11, m12, m21, m22 = 1 - h * a11, -h * a12, -h * a21, 1 - h * a22
-                r1 = (1 + h * a11) * self._vy + h * a12 * self._r + dt * b1 * delta
-                r2 = h * a21 * self._vy + (1 + h * a22) * self._r + dt * b2 * delta
-                det = m11 * m22 - m12 * m21
+                # (I - hA) x+ = (I + hA) x + dt B u, h = dt / 2; the coefficients kept for
+                # the same matrices and dt (dt > 0 only: dt = -0.0 and 0.0 compare equal)
+                st = self._at_step
+                if st is None or st[0] is not matrices or dt != st[1] or not dt > 0.0:
+                    st = self._at_step = (matrices, dt, self._step_terms(matrices, dt))
+                c11, c12, d1, c21, c22, d2, m11, m12, m21, m22, det = st[2]
+                r1 = c11 * self._vy + c12 * self._r + d1 * delta
+                r2 = c21 * self._vy + c22 * self._r + d2 * delta
                 self._vy = (m22 * r1 - m12 * r2) / det
                 self._r = (-m21 * r1 + m11 * r2) / det
-            k_model = self.model_understeer_gradient()
-            scale = (L + k_model * vx * vx) / max(L + self.v.understeer_gradient * vx * vx, 0.1 * L)
             r_lin = self._r * scale
             beta_lin = math.atan2(self._vy * scale, vx)
         self._init = True
@@ -193,6 +228,7 @@ class ForceReference:
         self.front_limit, self.rear_limit = front_limit, rear_limit
         self.front_relaxation, self.rear_relaxation = front_relaxation, rear_relaxation
         self.steer_scale = steer_scale
+        self._kept: tuple | None = None        # (key, terms): see _terms
         self.reset()
 
     def reset(self) -> None:
@@ -210,14 +246,11 @@ class ForceReference:
         k = vx * dt / length                       # backward Euler: stable at any step
         return (state + k * target) / (1.0 + k)
 
-    def update(self, delta: float, vx: float, dt: float) -> tuple[float, float]:
-        """(front, rear) axle force, N, vehicle frame, for the road-wheel angle `delta` (already
-        tyre-lagged when the relaxation lengths are 0)."""
+    def _terms(self, vx: float) -> tuple:
+        """What update() computes from the speed, the config, the vehicle and the limits alone
+        (the same expressions; kept while those stay the same, as ReferenceModel's)."""
         v, cfg = self.v, self.cfg
-        if vx < 5.0:                 # no dynamics worth modelling (the ESCs are off below 5 m/s)
-            self.reset()
-            return 0.0, 0.0
-        m, iz, a, b, L = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle, v.wheelbase
+        m, a, b, L = v.mass, v.cg_to_front_axle, v.cg_to_rear_axle, v.wheelbase
         scale = 1.0
         if self.steer_scale:
             k_model = m / L * (b / v.cornering_stiffness_front - a / v.cornering_stiffness_rear)
@@ -225,6 +258,21 @@ class ForceReference:
         mu_g_m = cfg.friction * G * m
         ff_max = self.front_limit * mu_g_m * b / L
         fr_max = self.rear_limit * mu_g_m * a / L
+        return scale, ff_max, fr_max, math.isinf(fr_max)
+
+    def update(self, delta: float, vx: float, dt: float) -> tuple[float, float]:
+        """(front, rear) axle force, N, vehicle frame, for the road-wheel angle `delta` (already
+        tyre-lagged when the relaxation lengths are 0)."""
+        v = self.v
+        if vx < 5.0:                 # no dynamics worth modelling (the ESCs are off below 5 m/s)
+            self.reset()
+            return 0.0, 0.0
+        m, iz, a, b = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle
+        key = (vx, self.cfg, v, self.front_limit, self.rear_limit, self.steer_scale)
+        kept = self._kept
+        if kept is None or kept[0] != key:
+            kept = self._kept = (key, self._terms(vx))
+        scale, ff_max, fr_max, rear_linear = kept[1]
         af = delta * scale - (self._vy + a * self._r) / vx
         ar = -(self._vy - b * self._r) / vx
         if self._af is None:
@@ -232,7 +280,7 @@ class ForceReference:
         self._af = self._relax(self._af, af, vx, dt, self.front_relaxation)
         self._ar = self._relax(self._ar, ar, vx, dt, self.rear_relaxation)
         ff = ff_max * math.tanh(v.cornering_stiffness_front * self._af / ff_max)
-        fr = (v.cornering_stiffness_rear * self._ar if math.isinf(fr_max) else
+        fr = (v.cornering_stiffness_rear * self._ar if rear_linear else
               fr_max * math.tanh(v.cornering_stiffness_rear * self._ar / fr_max))
         self._vy += dt * ((ff + fr) / m - vx * self._r)
         self._r += dt * (a * ff - b * fr) / iz

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -125,7 +126,9 @@ class ControllerVehicleParams:
     build_rate_bar_per_s: float = math.nan
     release_rate_bar_per_s: float = math.nan
 
-    @property
+    # The derived values below are asked for several times per controller step; the params are
+    # frozen, so each is computed once (the same expression) and kept in the instance.
+    @cached_property
     def has_motors(self) -> bool:
         """The car has electric machines the gateway commands (0x3A1)."""
         return any(m.kind == "motor" for m in self.actuators)
@@ -133,11 +136,11 @@ class ControllerVehicleParams:
     def brake_model(self, wheel: int) -> ActuatorModel | None:
         return next((m for m in self.actuators if m.kind == "brake" and m.wheel == wheel), None)
 
-    @property
+    @cached_property
     def cg_to_rear_axle(self) -> float:
         return self.wheelbase - self.cg_to_front_axle
 
-    @property
+    @cached_property
     def torque_per_bar(self) -> tuple[float, float, float, float]:
         """Brake torque gain per wheel, FL FR RL RR, N m/bar."""
         f, r = self.torque_per_bar_front, self.torque_per_bar_rear
