@@ -269,7 +269,7 @@ class _EscBase:
                          fz, fy) -> float:
         """Largest |Mz| the brakes can give in direction `sign` (position limits, tyre bound,
         no rate limit): the saturation the back-calculation unwinds against."""
-        up = self.allocator.static_upper(steer_state, fz, fy).tolist()
+        up = self.allocator._static_upper(steer_state, fz, fy)  # static_upper()'s list, not its array
         eff = effectiveness(self.vehicle, delta)[2].tolist()
         # Plain floats (numpy's scalars cost more than the work): sum(max(0, sign e) u) summed
         # left to right from 0.0, as sum() did over the numpy scalars: the same roundings.
@@ -277,7 +277,7 @@ class _EscBase:
         for e, u in zip(eff, up):
             se = sign * e
             cap += (se if se > 0.0 else 0.0) * u           # max(0.0, se) * u
-        return cap
+        return float(cap)
 
     # -- the step -----------------------------------------------------------------
     def step(self, inputs: EscInputs, dt: float) -> EscCommand:
@@ -314,7 +314,7 @@ class _EscBase:
         realised = 0.0
         steer_state = SteerState.NEUTRAL
         iters = 0
-        blender = self._blender(dt)
+        blender = self._blender(dt) if self.vehicle.has_motors else None
         motor = ZERO_TORQUE
         if self._active:
             unsat = law.moment
@@ -564,8 +564,13 @@ class _ForceMeasurement:
         if self.front is None:
             self.front, self.rear = front, rear
         else:
-            self.front = _first_order(self.front, front, dt, self.g.force_filter_time)
-            self.rear = _first_order(self.rear, rear, dt, self.g.force_filter_time)
+            tau = self.g.force_filter_time       # _first_order written out, one gain for both
+            if tau > 0:
+                k = dt / (tau + dt)
+                self.front = self.front + k * (front - self.front)
+                self.rear = self.rear + k * (rear - self.rear)
+            else:
+                self.front, self.rear = front, rear
         return self.front, self.rear
 
     @property

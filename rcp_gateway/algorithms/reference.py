@@ -277,8 +277,19 @@ class ForceReference:
         ar = -(self._vy - b * self._r) / vx
         if self._af is None:
             self._af, self._ar = af, ar
-        self._af = self._relax(self._af, af, vx, dt, self.front_relaxation)
-        self._ar = self._relax(self._ar, ar, vx, dt, self.rear_relaxation)
+        # _relax written out (a call each costs more than its arithmetic)
+        length = self.front_relaxation
+        if length <= 0.0:
+            self._af = af
+        else:
+            k = vx * dt / length
+            self._af = (self._af + k * af) / (1.0 + k)
+        length = self.rear_relaxation
+        if length <= 0.0:
+            self._ar = ar
+        else:
+            k = vx * dt / length
+            self._ar = (self._ar + k * ar) / (1.0 + k)
         ff = ff_max * math.tanh(v.cornering_stiffness_front * self._af / ff_max)
         fr = (v.cornering_stiffness_rear * self._ar if rear_linear else
               fr_max * math.tanh(v.cornering_stiffness_rear * self._ar / fr_max))
