@@ -53,6 +53,7 @@ from typing import Iterator
 
 import can
 from can.io import blf as _blf
+from rcp_gateway.logs.candump import CandumpReader
 from rcp_gateway.logs.mdf import have_asammdf, python_can_mf4
 
 TEXT_FORMATS = (".log", ".asc", ".trc", ".csv")
@@ -62,7 +63,8 @@ TIME_GAP_S = 1.0              # no frame for this long: a logger pause or lost d
 OUTLIER_S = 0.010             # a lone frame this far ahead of both neighbours has a wrong time
 MAX_PROBLEMS_KEPT = 200       # all are counted; the first ones are kept with their text
 
-_TEXT_READERS = {".log": can.CanutilsLogReader, ".asc": can.ASCReader,
+# .log: python-can's candump parser with a faster data-bytes step (logs/candump.py)
+_TEXT_READERS = {".log": CandumpReader, ".asc": can.ASCReader,
                  ".trc": can.TRCReader, ".csv": can.CSVReader}
 # What python-can's text readers raise on a line they cannot parse.
 _PARSE_ERRORS = (ValueError, IndexError, KeyError, TypeError, AttributeError, struct.error)

@@ -1,0 +1,100 @@
+"""A/B of `compare` between two source trees, in the same minutes: old and new alternate in
+subprocesses on the same tiled candump log (bench_compare's, written once by the old tree).
+
+    python bench/ab_compare.py OLD_TREE [NEW_TREE] [--pairs 3] [--minutes 1]
+
+Each subprocess times, in CPU time (`time.process_time`, less sensitive to other jobs than the
+wall clock) and per frame of the log: the bare python-can LogReader + cantools decode (the
+bench's baseline), our read_log alone, compare with algorithm "none", and compare with both
+ESCs. Prints every run, then per figure the median old -> new and the new / old ratio, and
+the ratio to the bare baseline of the same run (bench_compare's figure)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+RUN = r'''
+import json, sys, time
+tree, path, one = sys.argv[1:4]
+sys.path.insert(0, tree)
+import can, cantools
+import rcp_gateway
+assert rcp_gateway.__file__.startswith(tree), rcp_gateway.__file__
+from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
+from rcp_gateway.lockstep.compare import compare_log
+from rcp_gateway.logs.reader import read_log
+from rcp_gateway.wire.codec import default_dbc_path
+vehicle = ControllerVehicleParams.from_toml()
+both = ("yaw-rate", "lateral-force")
+compare_log(one, both, vehicle=vehicle)          # warm-up: imports, first solves
+db = cantools.database.load_file(str(default_dbc_path()))
+def bare():
+    for msg in can.LogReader(path):
+        try:
+            db.decode_message(msg.arbitration_id, msg.data)
+        except (KeyError, ValueError):
+            pass
+def reading():
+    for msg in read_log(path):
+        pass
+out = {}
+for name, f in (("bare", bare), ("read_log", reading),
+                ("none", lambda: compare_log(path, ("none",), vehicle=vehicle)),
+                ("both", lambda: compare_log(path, both, vehicle=vehicle))):
+    c0 = time.process_time()
+    r = f()
+    out[name] = time.process_time() - c0
+    if name == "both":
+        out["frames"] = r.frames
+print(json.dumps(out))
+'''
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("old")
+    ap.add_argument("new", nargs="?", default=os.getcwd())
+    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--minutes", type=float, default=1.0)
+    args = ap.parse_args()
+    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
+    with tempfile.TemporaryDirectory() as tmp:
+        path, one = os.path.join(tmp, "long.log"), os.path.join(tmp, "one.log")
+        make = ("import sys; sys.path[:0] = [sys.argv[1], sys.argv[1] + '/bench']\n"
+                "import bench_compare\nmsgs, _ = bench_compare.record_swd()\n"
+                "bench_compare.write_tiled(sys.argv[2], msgs, float(sys.argv[4]))\n"
+                "bench_compare.write_tiled(sys.argv[3], msgs, 0.0)\n")
+        subprocess.run([sys.executable, "-c", make, old, path, one, str(args.minutes)], check=True)
+        runs: dict[str, list[dict]] = {"old": [], "new": []}
+        for k in range(args.pairs):
+            for tag, tree in (("old", old), ("new", new)) if k % 2 == 0 else (("new", new), ("old", old)):
+                p = subprocess.run([sys.executable, "-c", RUN, tree, path, one], capture_output=True, text=True)
+                if p.returncode:
+                    sys.exit(f"{tag} failed:\n{p.stderr[-3000:]}")
+                r = json.loads(p.stdout.strip().splitlines()[-1])
+                runs[tag].append(r)
+                n = r["frames"]
+                print(f"pair {k + 1} {tag}: " + ", ".join(f"{f} {r[f] / n * 1e6:.2f} us/frame"
+                                                          for f in ("bare", "read_log", "none", "both"))
+                      + f"; ratio both {r['bare'] / r['both']:.3f}, none {r['bare'] / r['none']:.3f}"
+                      + f"  (load {os.getloadavg()[0]:.2f})", flush=True)
+    print("\nmedians, CPU us per frame (old -> new, new/old):")
+    for f in ("bare", "read_log", "none", "both"):
+        o = statistics.median(r[f] / r["frames"] * 1e6 for r in runs["old"])
+        n = statistics.median(r[f] / r["frames"] * 1e6 for r in runs["new"])
+        print(f"  {f:9s} {o:7.2f} -> {n:7.2f}  ({n / o:.3f})")
+    for f in ("both", "none"):
+        o = statistics.median(r["bare"] / r[f] for r in runs["old"])
+        n = statistics.median(r["bare"] / r[f] for r in runs["new"])
+        print(f"  ratio to bare, {f}: {o:.3f} -> {n:.3f}")
+    print(f"load average now {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
