@@ -4,7 +4,7 @@ subprocesses on the same tiled candump log (bench_compare's, written once by the
     python bench/ab_compare.py OLD_TREE [NEW_TREE] [--pairs 3] [--minutes 1]
 
 Each subprocess times, in CPU time (`time.process_time`, less sensitive to other jobs than the
-wall clock) and per frame of the log: the bare python-can LogReader + cantools decode (the
+wall clock; the best of --reps runs) and per frame of the log: the bare python-can LogReader + cantools decode (the
 bench's baseline), our read_log alone, compare with algorithm "none", and compare with both
 ESCs. Prints every run, then per figure the median old -> new and the new / old ratio, and
 the ratio to the bare baseline of the same run (bench_compare's figure)."""
@@ -20,7 +20,7 @@ import tempfile
 
 RUN = r'''
 import json, sys, time
-tree, path, one = sys.argv[1:4]
+tree, path, one, reps = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 sys.path.insert(0, tree)
 import can, cantools
 import rcp_gateway
@@ -46,9 +46,13 @@ out = {}
 for name, f in (("bare", bare), ("read_log", reading),
                 ("none", lambda: compare_log(path, ("none",), vehicle=vehicle)),
                 ("both", lambda: compare_log(path, both, vehicle=vehicle))):
-    c0 = time.process_time()
-    r = f()
-    out[name] = time.process_time() - c0
+    best = None
+    for _ in range(reps):                       # the best of reps: other jobs only add time
+        c0 = time.process_time()
+        r = f()
+        dt = time.process_time() - c0
+        best = dt if best is None else min(best, dt)
+    out[name] = best
     if name == "both":
         out["frames"] = r.frames
 print(json.dumps(out))
@@ -61,6 +65,7 @@ def main() -> int:
     ap.add_argument("new", nargs="?", default=os.getcwd())
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--reps", type=int, default=3, help="each figure the best of this many (default: %(default)s)")
     args = ap.parse_args()
     old, new = os.path.abspath(args.old), os.path.abspath(args.new)
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,7 +78,7 @@ def main() -> int:
         runs: dict[str, list[dict]] = {"old": [], "new": []}
         for k in range(args.pairs):
             for tag, tree in (("old", old), ("new", new)) if k % 2 == 0 else (("new", new), ("old", old)):
-                p = subprocess.run([sys.executable, "-c", RUN, tree, path, one], capture_output=True, text=True)
+                p = subprocess.run([sys.executable, "-c", RUN, tree, path, one, str(args.reps)], capture_output=True, text=True)
                 if p.returncode:
                     sys.exit(f"{tag} failed:\n{p.stderr[-3000:]}")
                 r = json.loads(p.stdout.strip().splitlines()[-1])

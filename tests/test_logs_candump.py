@@ -1,7 +1,8 @@
 """logs/candump.py's CandumpReader gives what python-can's CanutilsLogReader gives: the same
 Messages (every slot, type for type) and, on a line it cannot parse, the same exception with
 the same text. Line by line, on every candump log we have, on corrupt lines and on random
-mutations of good ones."""
+mutations of good ones. And read_log's candump path (LogRead._candump_messages) gives what its
+generic text path with python-can's own reader gives: frames, problems, counts."""
 from __future__ import annotations
 
 import io
@@ -116,3 +117,76 @@ def test_random_mutations_of_good_lines():
     assert assert_same(lines) == 20_000
     kinds = {isinstance(outcome(can.CanutilsLogReader, x), list) for x in lines}
     assert kinds == {True, False}      # both good and bad lines among them
+
+
+# -- LogRead: the candump path against the generic text path with python-can's reader ----------
+
+def _read_both(path, monkeypatch):
+    """(messages, problems, counts) of read_log(path): the candump path, then the generic one."""
+    from rcp_gateway.logs import reader
+
+    def run():
+        log = reader.read_log(path)
+        msgs = [[repr(getattr(m, s)) for s in SLOTS] for m in log]
+        return (msgs, [p.to_dict() for p in log.problems], log.problem_count, dict(log.problems_by_kind),
+                log.frames, repr(log.first_timestamp), repr(log.last_timestamp))
+    new = run()
+    with monkeypatch.context() as m:
+        m.setattr(reader.LogRead, "_candump_messages", reader.LogRead._text_messages)
+        assert reader._TEXT_READERS[".log"] is can.CanutilsLogReader
+        old = run()
+    return new, old
+
+
+def _mutated_log(rng, n_lines: int) -> str:
+    good = [g for g in GOOD if g.strip()] + ["(%.6f) vcan0 0C0#00000000000000F4 R\n"]
+    out, t = [], 100.0
+    for _ in range(n_lines):
+        r = rng.random()
+        t += rng.choice((0.001, 0.001, 0.001, 0.0, -0.002, 0.02, 1.5, -3.0))
+        if r < 0.75:
+            out.append(f"({t:.6f}) vcan0 {rng.choice(['0C0', '0D0', '3B0', '7FF', '800', '1ABCDEF0'])}#"
+                       f"{rng.randbytes(rng.choice([0, 2, 8, 8, 8, 9])).hex().upper()}{rng.choice([' R', ' T', ''])}\n")
+        elif r < 0.85:
+            out.append(rng.choice(CORRUPT))
+        elif r < 0.9:
+            out.append(rng.choice(["\n", "  \n", "\r\n"]))
+        else:
+            out.append(rng.choice(good).replace("%.6f", f"{t:.6f}"))
+    return "".join(out)
+
+
+def test_read_log_candump_path_is_the_generic_path(tmp_path, monkeypatch):
+    import gzip
+    rng = random.Random(16)
+    paths = []
+    for k in range(6):
+        p = tmp_path / f"m{k}.log"
+        p.write_text(_mutated_log(rng, 3000), encoding="utf-8")
+        paths.append(p)
+    gz = tmp_path / "m.log.gz"
+    gz.write_bytes(gzip.compress(paths[0].read_bytes()))
+    cut = tmp_path / "cut.log.gz"
+    cut.write_bytes(gz.read_bytes()[: len(gz.read_bytes()) // 2])          # truncated gzip
+    cut0 = tmp_path / "cut0.log.gz"
+    cut0.write_bytes(gz.read_bytes()[:30])                                  # cut before the first line
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    blank = tmp_path / "blank.log"
+    blank.write_text("\n\n  \n")
+    latin = tmp_path / "latin.log"
+    latin.write_bytes(b"(1.0) vcan0 0C0#00\xff R\n(1.001) vcan0 0C0#0000000000000000 R\n")
+    kinds = set()
+    for p in paths + [gz, cut, cut0, empty, blank, latin]:
+        new, old = _read_both(p, monkeypatch)
+        assert new == old, p.name
+        kinds |= set(new[3])
+    # the logs exercise the reader's problems, not only clean frames
+    assert {"parse", "dlc_mismatch", "bad_id", "non_monotonic", "time_gap", "truncated", "empty"} <= kinds, kinds
+
+
+@pytest.mark.skipif(not FORD_DIR.is_dir(), reason="the Ford logs are not beside the checkout")
+def test_read_log_ford_logs_both_paths(monkeypatch):
+    for p in sorted(FORD_DIR.glob("*.log")):
+        new, old = _read_both(p, monkeypatch)
+        assert new == old, p.name

@@ -53,7 +53,7 @@ from typing import Iterator
 
 import can
 from can.io import blf as _blf
-from rcp_gateway.logs.candump import CandumpReader
+from rcp_gateway.logs.candump import parse_line
 from rcp_gateway.logs.mdf import have_asammdf, python_can_mf4
 
 TEXT_FORMATS = (".log", ".asc", ".trc", ".csv")
@@ -63,8 +63,9 @@ TIME_GAP_S = 1.0              # no frame for this long: a logger pause or lost d
 OUTLIER_S = 0.010             # a lone frame this far ahead of both neighbours has a wrong time
 MAX_PROBLEMS_KEPT = 200       # all are counted; the first ones are kept with their text
 
-# .log: python-can's candump parser with a faster data-bytes step (logs/candump.py)
-_TEXT_READERS = {".log": CandumpReader, ".asc": can.ASCReader,
+# (.log is read by _candump_messages; python-can's reader stays here as the reference the
+# tests compare it with)
+_TEXT_READERS = {".log": can.CanutilsLogReader, ".asc": can.ASCReader,
                  ".trc": can.TRCReader, ".csv": can.CSVReader}
 # What python-can's text readers raise on a line they cannot parse.
 _PARSE_ERRORS = (ValueError, IndexError, KeyError, TypeError, AttributeError, struct.error)
@@ -190,7 +191,9 @@ class LogRead:
         if self._iterated:
             raise RuntimeError(f"{self.path}: a LogRead is read once; call read_log() again")
         self._iterated = True
-        if self.format in TEXT_FORMATS:
+        if self.format == ".log":
+            raw = self._candump_messages()
+        elif self.format in TEXT_FORMATS:
             raw = self._text_messages()
         elif self.format == ".blf":
             raw = self._blf_messages()
@@ -236,9 +239,11 @@ class LogRead:
                                           f"{t:.6f} s); frame kept", line=line)
         if self.first_timestamp is None:
             self.first_timestamp = t
-        self.last_timestamp = t if self.last_timestamp is None else max(self.last_timestamp, t)
+        # running maxima; max(a, t) written out (a builtin call per frame; t is finite here)
+        last = self.last_timestamp
+        self.last_timestamp = t if last is None or t > last else last
         msg.timestamp = t
-        self._out_prev = t if prev is None else max(prev, t)
+        self._out_prev = t if prev is None or t > prev else prev
         return msg
 
     def _check(self, msg: can.Message) -> bool:
@@ -317,6 +322,36 @@ class LogRead:
                 lines.since = []
         finally:
             lines.really_close()
+            self._where_line = None
+
+    def _candump_messages(self) -> Iterator[can.Message]:
+        """_text_messages for candump, line by line, without the reader-restart machinery:
+        python-can's candump reader is stateless per line and skips only blank lines
+        silently, so calling its per-line parse (logs/candump.py) gives the same frames and
+        the same problems, at less cost per frame (no numbered-line wrapper, no restarts).
+        tests/test_logs_candump.py reads logs, corrupt ones too, both ways."""
+        f = self._open_text()
+        lineno = 0
+        try:
+            for line in f:
+                lineno += 1
+                try:
+                    msg = parse_line(line)
+                except _PARSE_ERRORS as err:
+                    self._where_line = lineno
+                    self._problem("parse", f"cannot parse {line.strip()[:80]!r} "
+                                           f"({type(err).__name__}: {err}); line skipped")
+                    continue
+                if msg is None:
+                    continue                                # blank: python-can skips it, so do we
+                self._where_line = lineno
+                yield msg
+        except (EOFError, OSError, zlib.error) as err:     # gzip cut short, I/O error
+            self._where_line = lineno or None
+            self._problem("truncated", f"file ends early ({type(err).__name__}: {err}); "
+                                       f"frames after line {lineno} lost")
+        finally:
+            f.close()
             self._where_line = None
 
     def _skipped(self, since: list[tuple[int, str]], at_start: bool) -> None:
