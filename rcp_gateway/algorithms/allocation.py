@@ -85,6 +85,12 @@ def effectiveness(vehicle: ControllerVehicleParams, steer_angle: float,
 
     Read-only: the last matrix is kept and handed out again for the same vehicle and
     angles (a controller step asks for it twice: for its saturation and its allocation)."""
+    return _effectiveness(vehicle, steer_angle, rear_steer_angle)[0]
+
+
+def _effectiveness(vehicle, steer_angle, rear_steer_angle=0.0):
+    """effectiveness() and the same numbers as rows of Python floats (the allocation reads
+    single entries, and numpy's per-call cost is more than the arithmetic on them)."""
     global _last_effectiveness
     last = _last_effectiveness
     if last is not None and last[0] is vehicle and last[1] == steer_angle and last[2] == rear_steer_angle:
@@ -97,16 +103,17 @@ def effectiveness(vehicle: ControllerVehicleParams, steer_angle: float,
     cf, sf = math.cos(steer_angle), math.sin(steer_angle)
     cr, sr = math.cos(rear_steer_angle), math.sin(rear_steer_angle)
     # Brake force -g p along the wheel heading; Mz = x Fy - y Fx at wheel (x, y).
-    B = np.array([
-        [-gf * cf, -gf * cf, -gr * cr, -gr * cr],
-        [-gf * sf, -gf * sf, -gr * sr, -gr * sr],
-        [gf * (hf * cf - a * sf), -gf * (hf * cf + a * sf),
-         gr * (hr * cr + b * sr), -gr * (hr * cr - b * sr)],
-    ])
+    rows = (
+        (-gf * cf, -gf * cf, -gr * cr, -gr * cr),
+        (-gf * sf, -gf * sf, -gr * sr, -gr * sr),
+        (gf * (hf * cf - a * sf), -gf * (hf * cf + a * sf),
+         gr * (hr * cr + b * sr), -gr * (hr * cr - b * sr)),
+    )
+    B = np.array(rows)
     B.flags.writeable = False
     # NaN angles are not kept (NaN != NaN would never hit, but must not stick either)
-    _last_effectiveness = (vehicle, steer_angle, rear_steer_angle, B) if steer_angle == steer_angle else None
-    return B
+    _last_effectiveness = (vehicle, steer_angle, rear_steer_angle, (B, rows)) if steer_angle == steer_angle else None
+    return B, rows
 
 
 _last_effectiveness: tuple | None = None
@@ -147,6 +154,7 @@ class ControlAllocator:
         self._wv = {fy: np.array([cfg.weight_fx / cfg.force_norm, w / cfg.force_norm,
                                   cfg.weight_mz / cfg.moment_norm])
                     for fy, w in ((False, 0.0), (True, cfg.weight_fy))}
+        self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
         self._gains = vehicle.torque_per_bar
 
     def resolved(self, cfg: AllocationConfig) -> AllocationConfig:
@@ -222,10 +230,12 @@ class ControlAllocator:
         if normal_force is None:
             up = [pmax] * 4
         else:
+            # min()/max() written out as the comparisons the builtins make (the same result,
+            # NaN and -0.0 included: max(a, b) is b only if b > a, min(a, b) b only if b < a)
             up = []
             friction, margin, radius = cfg.friction, cfg.tyre_margin, self.vehicle.rolling_radius
             for i, (fz, gain) in enumerate(zip(normal_force, self._gains)):
-                grip = friction * max(fz, 0.0)
+                grip = friction * (0.0 if 0.0 > fz else fz)                 # max(fz, 0.0)
                 if i < 2 and oversteer:
                     # Outer front in oversteer: its lost side force is part of the cure; only
                     # the lock limit (all grip as brake force) applies.
@@ -234,8 +244,10 @@ class ControlAllocator:
                     # Friction circle: brake force left beside the side force in use, so the
                     # brake does not cost side force the car needs (rear: stability).
                     fy = lateral_force[i] if lateral_force is not None else 0.0
-                    fx_left = math.sqrt(max(grip * grip - fy * fy, 0.0))
-                up.append(min(pmax, margin * fx_left * radius / gain))
+                    room = grip * grip - fy * fy
+                    fx_left = math.sqrt(0.0 if 0.0 > room else room)        # max(room, 0.0)
+                t = margin * fx_left * radius / gain
+                up.append(t if t < pmax else pmax)                          # min(pmax, t)
         if oversteer and not cfg.rear_in_oversteer:
             up[RL] = up[RR] = 0.0
         return up
@@ -261,12 +273,17 @@ class ControlAllocator:
         if normal_force is None:
             return [0.0] * 4
         mu, r = self.cfg.friction, self.vehicle.rolling_radius
+        hypot = math.hypot
         out = []
         for i, (fz, gain, p) in enumerate(zip(normal_force, self._gains, last_pressure_bar)):
             fx = gain * float(p) / r
             fy = lateral_force[i] if lateral_force is not None else 0.0
             grip = mu * fz
-            out.append(min(math.hypot(fx, fy) / grip, 1.0) if grip > 0.0 else 1.0)
+            if grip > 0.0:
+                u = hypot(fx, fy) / grip
+                out.append(1.0 if 1.0 < u else u)                           # min(u, 1.0)
+            else:
+                out.append(1.0)
         return out
 
     # -- allocation -----------------------------------------------------------
@@ -278,10 +295,10 @@ class ControlAllocator:
                  longitudinal_demand: float | None = None,
                  lateral_demand: float | None = None) -> AllocationResult:
         lo, up = self._bounds(last_pressure_bar, dt, steer_state, normal_force, lateral_force)
-        B = effectiveness(self.vehicle, steer_angle)
+        B, rows = _effectiveness(self.vehicle, steer_angle)
         # A wheel whose braking yaws against the demand only releases: cancelling the excess
         # of a slowly releasing wheel with the opposite one would just brake the car.
-        up = [low if e * yaw_moment_demand <= 0.0 else u for e, low, u in zip(B[2].tolist(), lo, up)]
+        up = [low if e * yaw_moment_demand <= 0.0 else u for e, low, u in zip(rows[2], lo, up)]
         if not any(u > low for u, low in zip(up, lo)):
             # Nothing to decide: the bounds pin every wheel (this is also every cycle without
             # a demand: no QP is set up or solved for it, and the warm start is left as it was).
@@ -300,20 +317,35 @@ class ControlAllocator:
         cfg = self.cfg
         pm = self.p_max
         wv = self._wv[fy_dem is not None]
-        demand = np.array([0.0 if fx_dem is None else fx_dem, 0.0 if fy_dem is None else fy_dem, mz])
         WB = wv[:, None] * (B * pm)                       # effect per unit scaled pressure, weighted
-        wb = self.brake_weight(yaw_rate_error)
-        ku = cfg.utilisation_weight * self.utilisation_share(yaw_rate_error)
+        # W_u: brake_weight() and utilisation_share() share their k; the same operations
+        if cfg.dynamic:
+            k = min(abs(yaw_rate_error) / cfg.weight_full_error, 1.0) if cfg.weight_full_error > 0 else 1.0
+            wb = cfg.brake_weight_calm + (cfg.brake_weight_urgent - cfg.brake_weight_calm) * k
+            share = 1.0 - k
+        else:
+            wb, share = cfg.fixed_brake_weight, 1.0
+        ku = cfg.utilisation_weight * share
         front = cfg.understeer_front_factor if steer_state == _UNDERSTEER else 1.0
-        w = [wb * (1.0 + ku * u) * (front if i < 2 else 1.0) for i, u in enumerate(util)]
+        zeta = cfg.zeta
+        dz = []                                           # zeta wu^2 per wheel
+        for i, u in enumerate(util):
+            x = wb * (1.0 + ku * u) * (front if i < 2 else 1.0)
+            dz.append(zeta * (x * x))
         # H = 2 (WB' WB + zeta diag(wu^2)), upper triangle. numpy (BLAS) for the products, as
         # before: a sum in another order or without FMA differs in the last bit, and so would
-        # every pressure after it. The diagonal term is added to the diagonal only (off it,
-        # the old full-matrix sum added +0.0 to a nonzero entry: nothing).
-        Px = (WB.T @ WB)[self._rows, self._cols]
-        Px[self._diag] += np.array([cfg.zeta * (x * x) for x in w])
-        Px *= 2.0
-        q = -2.0 * WB.T @ (wv * demand)
+        # every pressure after it. The rest on the entries as floats: the diagonal term added
+        # to the diagonal only (off it, the old full-matrix sum added +0.0 to a nonzero entry:
+        # nothing), then times 2, the same two roundings as the array expressions before.
+        m0, m1, m2, m3 = (WB.T @ WB).tolist()
+        d0, d1, d2, d3 = dz
+        Px = np.array([(m0[0] + d0) * 2.0,                                  # column-major upper
+                       m0[1] * 2.0, (m1[1] + d1) * 2.0,                     # triangle: the order of
+                       m0[2] * 2.0, m1[2] * 2.0, (m2[2] + d2) * 2.0,        # self._rows, self._cols
+                       m0[3] * 2.0, m1[3] * 2.0, m2[3] * 2.0, (m3[3] + d3) * 2.0])
+        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
+        q = -2.0 * WB.T @ np.array([wvx * (0.0 if fx_dem is None else float(fx_dem)),
+                                    wvy * (0.0 if fy_dem is None else float(fy_dem)), wvz * float(mz)])
         if self._solver is None:
             self._setup()
         self._fresh = False
@@ -324,8 +356,8 @@ class ControlAllocator:
             # osqp's own update() and solve() in a few calls: its Python wrapper clips l/u
             # to +-OSQP_INFTY (ours are in [0, 1]), caches for derivatives and builds a
             # namespace of every info field, which cost more than the solve, for nothing we use.
-            ext.update_data_vec(q=q, l=lo_s, u=up_s)
-            ext.update_data_mat(P_x=Px, P_i=None, A_x=None, A_i=None)
+            ext.update_data_vec(q, lo_s, up_s)
+            ext.update_data_mat(Px, None, None, None)
             ext.solve()
             info = ext.info
             status, iters, x = info.status, int(info.iter), ext.solution.x
@@ -334,7 +366,7 @@ class ControlAllocator:
             res = self._solver.solve(raise_error=False)
             status, iters, x = res.info.status, int(res.info.iter), res.x
         xs = None if x is None else x.tolist()
-        if xs is None or not all(math.isfinite(v) for v in xs):
+        if xs is None or not all(map(math.isfinite, xs)):
             # Never command a solver failure: the single-wheel rule is always defined. (An
             # iterate stopped at max_iter is finite and, clipped to the bounds, still safe.)
             return self._rule(mz, B, np.array(lo), np.array(up), steer_state), f"fallback:{status}", iters
@@ -440,6 +472,26 @@ def _lag_step(y: float, u: float, m: ActuatorModel, ts: float) -> float:
     return min(max(y + dy, m.lower), m.upper)
 
 
+class _LagStep:
+    """_lag_step for one actuator and sample time, its constants worked out once: the same
+    operations on the same numbers (min()/max() written out as the comparisons the builtins
+    make: max(a, b) is b only if b > a, min(a, b) b only if b < a; NaN and -0.0 included)."""
+    __slots__ = ("k", "dy_min", "dy_max", "lower", "upper")
+
+    def __init__(self, m: ActuatorModel, ts: float):
+        self.k = 1.0 - math.exp(-ts / m.lag)
+        self.dy_min, self.dy_max = -m.rate_down * ts, m.rate_up * ts
+        self.lower, self.upper = m.lower, m.upper
+
+    def __call__(self, y: float, u: float) -> float:
+        dy = (u - y) * self.k
+        dy = self.dy_min if self.dy_min > dy else dy
+        dy = self.dy_max if self.dy_max < dy else dy
+        y = y + dy
+        y = self.lower if self.lower > y else y
+        return self.upper if self.upper < y else y
+
+
 class BlendedAllocator:
     """Yaw-moment (and optional Fx, Fy) demand -> brake and machine torques. A pure step:
     `step(state, ...) -> (result, new state)`; the osqp instance is only a warm start (reset()
@@ -461,9 +513,24 @@ class BlendedAllocator:
         # full upper triangle, column-major: a fixed sparsity (an exact zero stays an entry)
         self._iu = np.array([(i, j) for j in range(self.n) for i in range(j + 1)]).T
         self._solver = None
+        self._ext = None            # osqp's compiled solver, when its interface exposes it
         c = self.cfg
         self._wv = {fy: np.array([c.weight_fx / c.force_norm, w / c.force_norm, c.weight_mz / c.moment_norm])
                     for fy, w in ((False, 0.0), (True, c.weight_fy))}
+        # Per-call work on plain floats (numpy's per-call cost is more than the arithmetic on
+        # a few numbers; the BLAS products stay numpy's): the same numbers as float copies.
+        self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
+        self._scale_items = tuple(self._scale)          # numpy scalars, as iterating the array gave
+        self._scale_floats = tuple(self._scale.tolist())
+        self._pairs = tuple(zip(self._iu[0].tolist(), self._iu[1].tolist()))
+        self._steps = tuple(_LagStep(m, self.ts) for m in self.actuators)
+        self._limits = tuple((m.lower, m.upper, m.rate_down * self.ts, m.rate_up * self.ts) for m in self.actuators)
+        # (wheel, per-N-m sign) of each actuator's column in the effectiveness: a brake N m
+        # retards, a machine's + N m drives
+        gains = self.vehicle.torque_per_bar
+        self._columns = tuple((m.wheel, gains[m.wheel], m.kind == "brake") for m in self.actuators)
+        self._eff_key = None        # the brake effectiveness the cached matrix was built from
+        self._eff = None
 
     def initial_state(self) -> BlendState:
         return BlendState(tuple(0.0 for _ in self.actuators),
@@ -471,41 +538,52 @@ class BlendedAllocator:
 
     def reset(self) -> None:
         self._solver = None
+        self._ext = None
 
     def weights(self, yaw_rate_error: float) -> np.ndarray:
+        return np.array(self._weights(yaw_rate_error))
+
+    def _weights(self, yaw_rate_error: float) -> list[float]:
         c = self.cfg
         if c.dynamic:
             k = min(abs(yaw_rate_error) / c.weight_full_error, 1.0) if c.weight_full_error > 0 else 1.0
             wb, wm = c.brake_weight_calm + (c.brake_weight_urgent - c.brake_weight_calm) * k, c.motor_weight
         else:
             wb, wm = c.fixed_brake_weight, c.fixed_motor_weight
-        return np.array([wb if m.kind == "brake" else wm for m in self.actuators])
+        wb, wm = float(wb), float(wm)               # as np.array() stores them
+        return [wb if m.kind == "brake" else wm for m in self.actuators]
 
     def effectiveness(self, steer_angle: float) -> np.ndarray:
-        """3 x n: [Fx; Fy; Mz] per N m of each actuator's torque."""
-        Bp = effectiveness(self.vehicle, steer_angle)         # per bar of brake pressure
-        gains = self.vehicle.torque_per_bar
-        cols = []
-        for m in self.actuators:
-            per_nm = Bp[:, m.wheel] / gains[m.wheel]          # a brake N m
-            cols.append(per_nm if m.kind == "brake" else -per_nm)
-        return np.array(cols).T
+        """3 x n: [Fx; Fy; Mz] per N m of each actuator's torque. Read-only: kept and handed
+        out again while the brakes' effectiveness() is the same (the same angle)."""
+        key = _effectiveness(self.vehicle, steer_angle)
+        if key is not self._eff_key:
+            rows = key[1]                                     # per bar of brake pressure
+            cols = []
+            for wheel, gain, brake in self._columns:
+                per_nm = [rows[0][wheel] / gain, rows[1][wheel] / gain, rows[2][wheel] / gain]   # a brake N m
+                cols.append(per_nm if brake else [-x for x in per_nm])
+            B = np.array(cols).T
+            B.flags.writeable = False
+            self._eff_key, self._eff = key, B
+        return self._eff
 
     def predicted(self, state: BlendState) -> list[float]:
         """Each actuator's modelled output once the commands in its pipeline have acted."""
         out = []
-        for m, y, pipe in zip(self.actuators, state.output, state.pipeline):
+        for lag, y, pipe in zip(self._steps, state.output, state.pipeline):
             for u in pipe:
-                y = _lag_step(y, u, m, self.ts)
+                y = lag(y, u)
             out.append(y)
         return out
 
     def bounds(self, state: BlendState) -> tuple[list[float], list[float], list[float]]:
         pred = self.predicted(state)
         lo, up = [], []
-        for m, y in zip(self.actuators, pred):
-            lo.append(max(m.lower, y - m.rate_down * self.ts))
-            up.append(min(m.upper, y + m.rate_up * self.ts))
+        for (lower, upper, down, rise), y in zip(self._limits, pred):
+            low, high = y - down, y + rise
+            lo.append(low if low > lower else lower)                # max(m.lower, low)
+            up.append(high if high < upper else upper)              # min(m.upper, high)
         return lo, up, pred
 
     def step(self, state: BlendState, yaw_moment_demand: float, steer_angle: float = 0.0,
@@ -517,14 +595,14 @@ class BlendedAllocator:
                 raise ValueError(f"{name} must be finite, got {v!r}")
         lo, up, pred = self.bounds(state)
         B = self.effectiveness(steer_angle)
-        wu = self.weights(yaw_rate_error)
+        wu = self._weights(yaw_rate_error)
         u, status = self._solve(B, wu, lo, up, yaw_moment_demand, longitudinal_demand, lateral_demand)
         brake = [0.0] * 4
         motor = [0.0] * 4
         for m, ui in zip(self.actuators, u):
             (brake if m.kind == "brake" else motor)[m.wheel] += ui
         res = BlendResult(tuple(brake), tuple(motor), tuple(u), tuple(lo), tuple(up), tuple(pred),
-                          tuple((B @ np.array(u)).tolist()), tuple(wu.tolist()), status)
+                          tuple((B @ np.array(u)).tolist()), tuple(wu), status)
         return res, self.advance(state, u)
 
     def advance(self, state: BlendState, command: Sequence[float]) -> BlendState:
@@ -532,9 +610,9 @@ class BlendedAllocator:
         takes its command; its oldest command acts on the modelled output. Also how a caller
         that commands without the QP (a release) keeps the model in step with the actuators."""
         outs, pipes = [], []
-        for m, y, pipe, ui in zip(self.actuators, state.output, state.pipeline, command):
+        for lag, y, pipe, ui in zip(self._steps, state.output, state.pipeline, command):
             seq = pipe + (float(ui),)
-            outs.append(_lag_step(y, seq[0], m, self.ts))
+            outs.append(lag(y, seq[0]))
             pipes.append(seq[1:])
         return BlendState(tuple(outs), tuple(pipes))
 
@@ -551,25 +629,47 @@ class BlendedAllocator:
         if all(u <= low for u, low in zip(up, lo)):
             return list(lo), "fixed"
         wv = self._wv[fy_dem is not None]
-        demand = np.array([0.0 if fx_dem is None else fx_dem, 0.0 if fy_dem is None else fy_dem, mz])
         WB = wv[:, None] * (B * self._scale)            # per unit of each actuator's range
-        H = 2.0 * (WB.T @ WB + c.zeta * np.diag(wu * wu))
-        q = -2.0 * WB.T @ (wv * demand)
-        lo_s = np.array(lo) / self._scale
-        up_s = np.array(up) / self._scale
-        Px = H[self._iu[0], self._iu[1]]
+        # H = 2 (WB' WB + zeta diag(wu^2)): the product numpy's (BLAS, as before: another order
+        # or FMA would move the last bits), the rest on its entries as floats, the same
+        # operations (off the diagonal the sum added zeta * 0.0, as it still does)
+        M = (WB.T @ WB).tolist()
+        zeta = c.zeta
+        zoff = zeta * 0.0
+        zd = [zeta * (w * w) for w in wu]
+        Px = np.array([2.0 * (M[i][j] + (zd[i] if i == j else zoff)) for i, j in self._pairs])
+        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
+        q = -2.0 * WB.T @ np.array([wvx * (0.0 if fx_dem is None else float(fx_dem)),
+                                    wvy * (0.0 if fy_dem is None else float(fy_dem)), wvz * float(mz)])
+        lo_s = [low / s for low, s in zip(lo, self._scale_floats)]
+        up_s = [u / s for u, s in zip(up, self._scale_floats)]
         if self._solver is None:
             P = sp.csc_matrix((Px, (self._iu[0], self._iu[1])), shape=(n, n))
             self._solver = osqp.OSQP()
-            self._solver.setup(P, q, sp.csc_matrix(np.eye(n)), lo_s, up_s, verbose=False, polishing=False,
+            self._solver.setup(P, q, sp.csc_matrix(np.eye(n)), np.array(lo_s), np.array(up_s), verbose=False, polishing=False,
                                eps_abs=c.eps, eps_rel=c.eps, warm_starting=True, max_iter=c.max_iter,
                                adaptive_rho_interval=25)
+            self._ext = _compiled_solver(self._solver)
+            self._inf = float(self._solver.constant("OSQP_INFTY"))
+        elif self._ext is not None:
+            # osqp's update() and solve() as its wrapper makes them (l, u clipped to
+            # +-OSQP_INFTY: np.maximum / np.minimum, written as their comparisons), without
+            # its derivative cache and namespace of every info field
+            inf = self._inf
+            self._ext.update_data_vec(q, np.array([-inf if x < -inf else x for x in lo_s]),
+                                      np.array([inf if x > inf else x for x in up_s]))
+            self._ext.update_data_mat(Px, None, None, None)
         else:
-            self._solver.update(q=q, l=lo_s, u=up_s, Px=Px)
-        res = self._solver.solve(raise_error=False)
-        x = res.x
-        if x is None or not np.all(np.isfinite(x)):
-            return list(lo if mz == 0 else [min(max(0.0, low), u) for low, u in zip(lo, up)]), f"fallback:{res.info.status}"
+            self._solver.update(q=q, l=np.array(lo_s), u=np.array(up_s), Px=Px)
+        if self._ext is not None:
+            self._ext.solve()
+            ext_status, x = self._ext.info.status, self._ext.solution.x
+        else:
+            res = self._solver.solve(raise_error=False)
+            ext_status, x = res.info.status, res.x
+        xs = None if x is None else x.tolist()
+        if xs is None or not all(map(math.isfinite, xs)):
+            return list(lo if mz == 0 else [min(max(0.0, low), u) for low, u in zip(lo, up)]), f"fallback:{ext_status}"
         # exact bounds (ADMM meets them to eps)
-        u = [min(max(float(v) * s, low), hi) for v, s, low, hi in zip(x, self._scale, lo, up)]
-        return u, res.info.status
+        u = [min(max(v * s, low), hi) for v, s, low, hi in zip(xs, self._scale_items, lo, up)]
+        return u, ext_status
