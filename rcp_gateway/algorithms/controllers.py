@@ -447,7 +447,9 @@ class _YawRateChannel(_EscBase):
 
     def _thresholds(self, vx: float, r_ref: float, understeer: bool) -> tuple[float, float]:
         g = self.gains
-        enter = g.error_base * max(1.0, g.speed_knee / max(vx, 0.1)) + g.error_ref_fraction * abs(r_ref)
+        # max(1.0, g.speed_knee / max(vx, 0.1)), as builtin max decides (the second only if greater)
+        knee = g.speed_knee / (0.1 if 0.1 > vx else vx)
+        enter = g.error_base * (knee if knee > 1.0 else 1.0) + g.error_ref_fraction * abs(r_ref)
         if understeer:
             enter *= g.understeer_factor
         return enter, g.exit_fraction * enter

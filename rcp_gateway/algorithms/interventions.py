@@ -90,14 +90,19 @@ class InterventionCounter:
         if engaged and not self._engaged:
             self.activations += 1
         self._engaged = bool(engaged)
-        release = self.threshold_bar - self.cycle_hysteresis_bar
-        for i, p in enumerate(target_pressure_bar):
-            if not self._building[i] and p > self.threshold_bar:
-                self._building[i] = True
-                self.pressure_cycles[i] += 1
-            elif self._building[i] and p <= release:
-                self._building[i] = False
-        above = [p > self.threshold_bar for p in target_pressure_bar]
+        threshold = self.threshold_bar
+        above = [p > threshold for p in target_pressure_bar]
+        building = self._building
+        if any(above) or any(building):
+            # (with no wheel above the threshold and none building up, this loop changes nothing:
+            # skipped in the idle cycles, most of them)
+            release = threshold - self.cycle_hysteresis_bar
+            for i, p in enumerate(target_pressure_bar):
+                if not building[i] and p > threshold:
+                    building[i] = True
+                    self.pressure_cycles[i] += 1
+                elif building[i] and p <= release:
+                    building[i] = False
         done = None
         ep = self._open
         if any(above):

@@ -50,7 +50,9 @@ class SpeedEstimator:
         else:
             lo = self.speed - self.cfg.max_decel * dt
             hi = self.speed + self.cfg.max_accel * dt
-            self.speed = min(max(raw, lo), hi)
+            # min(max(raw, lo), hi), as builtin max/min decide (the second only if greater/smaller)
+            v = lo if lo > raw else raw
+            self.speed = hi if hi < v else v
         return self.speed
 
 
@@ -105,7 +107,8 @@ class ReferenceModel:
         if self._delta is None:
             self._delta = delta
         else:
-            tau = self.cfg.tyre_relaxation_length / max(vx, self.cfg.min_speed)
+            v_min = self.cfg.min_speed
+            tau = self.cfg.tyre_relaxation_length / (v_min if v_min > vx else vx)   # max(vx, v_min)
             self._delta += dt / (tau + dt) * (delta - self._delta)
         return self._delta
 
@@ -329,5 +332,7 @@ class SideslipEstimator:
             self.beta = 0.0
             return 0.0
         d = lateral_accel / vx - yaw_rate - self.beta / self.cfg.sideslip_leak_time
-        self.beta = min(max(self.beta + d * dt, -0.5), 0.5)
+        b = self.beta + d * dt
+        b = -0.5 if -0.5 > b else b           # min(max(b, -0.5), 0.5) as builtin max/min decide
+        self.beta = 0.5 if 0.5 < b else b
         return self.beta
