@@ -128,24 +128,31 @@ def estimates(p: RedundancyParams, swa: float, yaw_rate: float, ay: float,
               wheel_speed, wheel_pressure_bar=None) -> tuple[float, dict[str, float]]:
     """(vx, {estimate: yaw rate}) of one sample; an estimate whose inputs are missing is NaN,
     the wheel estimate also while a rear wheel is braked or slips."""
+    vx, raw = _estimates(p, swa, yaw_rate, ay, wheel_speed, wheel_pressure_bar)
+    return vx, dict(zip(ESTIMATES, raw))
+
+
+def _estimates(p: RedundancyParams, swa: float, yaw_rate: float, ay: float,
+               wheel_speed, wheel_pressure_bar) -> tuple[float, tuple[float, float, float, float]]:
+    """estimates() as a tuple in ESTIMATES order (what step() uses every cycle: no dict)."""
     nan = math.nan
     rl, rr = (wheel_speed[2], wheel_speed[3]) if wheel_speed is not None else (nan, nan)
     vx = 0.5 * (rl + rr)
-    out = {"gyro": yaw_rate, "accel": nan, "steering": nan, "wheels": nan}
     if not vx >= p.min_speed:           # also NaN
-        return vx, out
-    out["accel"] = ay / vx
+        return vx, (yaw_rate, nan, nan, nan)
+    accel = ay / vx
     den = max(p.wheelbase + p.understeer_gradient * vx * vx, 0.1 * p.wheelbase)
-    out["steering"] = vx * swa / p.steering_ratio / den
+    steering = vx * swa / p.steering_ratio / den
     braked = False
     if wheel_pressure_bar is not None:
         for x in (wheel_pressure_bar[2], wheel_pressure_bar[3]):
             if x == x and x > p.braked_wheel_bar:
                 braked = True
                 break
+    wheels = nan
     if not braked and abs(rr - rl) <= p.max_wheel_slip * vx:
-        out["wheels"] = (rr - rl) / p.track_rear
-    return vx, out
+        wheels = (rr - rl) / p.track_rear
+    return vx, (yaw_rate, accel, steering, wheels)
 
 
 def vote(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, str | None, float]:
@@ -171,12 +178,13 @@ def vote(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, 
     for i in range(n):
         v = vals[i]
         others = sorted(vals[:i] + vals[i + 1:])  # (_median inlined: the same sort, the same pick)
-        spread_tol = tol + max(extra[:i] + extra[i + 1:])
         off = abs(v - (others[mid] if m % 2 else 0.5 * (others[mid - 1] + others[mid]))) / (tol + extra[i])
-        worst = max(worst, off)
+        if off > worst:                         # (max(worst, off): the same pick)
+            worst = off
         # (the spread as largest - smallest of the sorted others: the same comparison as
-        # max() - min(), also when 0.0 and -0.0 tie)
-        if off > 1.0 and others[-1] - others[0] <= spread_tol:
+        # max() - min(), also when 0.0 and -0.0 tie; its tolerance only worked out for an
+        # estimate that is off, which is rare)
+        if off > 1.0 and others[-1] - others[0] <= tol + max(extra[:i] + extra[i + 1:]):
             culprits.append(have[i][0])
     return voted, (culprits[0] if len(culprits) == 1 else None), worst
 
@@ -204,7 +212,7 @@ class RedundancyCheck:
         self._suspect: str | None = None
         self._suspect_time = 0.0
         self.latched: dict[str, float] = {}     # fault -> time named
-        self._held: dict[str, tuple] = {}       # estimate -> (sensor value, since, others' (min, max))
+        self._held: dict[str, tuple] = {}       # estimate -> (sensor value, since, others' [index, min, max])
         self.judged_cycles = 0
         self.worst_healthy = 0.0                # largest vote distance / tolerance without a culprit
         self.cycles = 0
@@ -227,11 +235,10 @@ class RedundancyCheck:
             return self.faults()
         self._t = now
         self.cycles += 1
-        vx, raw = estimates(p, swa, yaw_rate, ay, wheel_speed, wheel_pressure_bar)
+        vx, raw = _estimates(p, swa, yaw_rate, ay, wheel_speed, wheel_pressure_bar)
         a = dt / (p.filter_time + dt)
         f = self._f
-        for k in ESTIMATES:
-            x = raw[k]
+        for k, x in zip(ESTIMATES, raw):
             if x != x:
                 f.pop(k, None)                  # out: it restarts from its next sample
             else:
@@ -294,22 +301,28 @@ class RedundancyCheck:
         wheels = (wheel_speed[2], wheel_speed[3]) if wheel_speed is not None else None
         held_of = self._held
         found = None
-        for k, value in (("gyro", yaw_rate), ("accel", ay), ("steering", swa), ("wheels", wheels)):
+        for i, value in enumerate((yaw_rate, ay, swa, wheels)):     # ESTIMATES order, as raw
+            k = ESTIMATES[i]
             held = held_of.get(k)
             if value is None or value != value or (value.__class__ is tuple and value[0] != value[0]):
                 held_of.pop(k, None)
                 continue
             if held is None or held[0] != value:
-                # changed: a new hold starts; the others' excursions from here
-                held_of[k] = (value, now, {j: (x, x) for j in ESTIMATES if j != k and (x := raw[j]) == x})
+                # changed: a new hold starts; the others' excursions from here, as
+                # [index in raw, lowest, highest] (lists: updated in place every cycle)
+                held_of[k] = (value, now, [[j, x, x] for j, x in enumerate(raw) if j != i and x == x])
                 continue
             ranges = held[2]
-            for j, (lo, hi) in ranges.items():      # (only values replaced: no key added or removed)
-                x = raw[j]
+            for r in ranges:
+                x = raw[r[0]]
                 if x == x:
-                    ranges[j] = (min(lo, x), max(hi, x))
+                    # (min(lo, x) and max(hi, x) as comparisons: the same pick, ties included)
+                    if x < r[1]:
+                        r[1] = x
+                    if x > r[2]:
+                        r[2] = x
             if now - held[1] >= p.stuck_time - 1e-9 and len(ranges) >= 2:
-                if _median([hi - lo for lo, hi in ranges.values()]) >= p.stuck_motion:
+                if _median([hi - lo for _, lo, hi in ranges]) >= p.stuck_motion:
                     found = found or k
         return found
 
