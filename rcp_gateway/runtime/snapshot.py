@@ -18,6 +18,7 @@ until enough frames in sequence have come.
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 
 from rcp_gateway.algorithms.interface import SCALAR_FIELDS, WHEEL_FIELDS, EscInputs
 from rcp_gateway.runtime.e2e import AliveCounterCheck
@@ -77,6 +78,8 @@ class SensorSnapshot:
         self.redundancy = RedundancyCheck(redundancy) if redundancy is not None else None
         self._timeout_list = tuple(self.timeouts.items())
         self._checked: dict[str, bool] = {}     # signal -> has a plausibility rule (asked once)
+        # every EscInputs field, in the class's order (inputs() fills a copy of it)
+        self._template = dict.fromkeys(_ESC_INPUT_FIELDS)
 
     def _input_plan(self) -> tuple:
         """What inputs() fills each EscInputs field with, decided once (the frames this bus
@@ -129,17 +132,19 @@ class SensorSnapshot:
         return tuple(f for f, age in self.ages(now).items() if not age <= self.timeouts[f])
 
     def inputs(self, now: float) -> EscInputs:
-        received_at = self.received_at
-        stale = tuple(f for f, timeout in self._timeout_list
-                      if not (now - received_at[f] if f in received_at else math.inf) <= timeout)
+        received_at, inf = self.received_at, math.inf
+        stale = ()
+        for f, timeout in self._timeout_list:     # (a loop: nothing is built while all are fresh)
+            if not (now - received_at[f] if f in received_at else inf) <= timeout:
+                stale += (f,)
         invalid = self.e2e.invalid_frames()
-        hidden = {sig for f in (*stale, *invalid) for sig in self._signals_of[f]}
-        implausible = frozenset()
+        hidden = {sig for f in (*stale, *invalid) for sig in self._signals_of[f]} if stale or invalid else set()
+        implausible = _NONE
         if self.plausibility is not None:
             hidden |= self.plausibility.implausible_signals(now)
             implausible = self.plausibility.faults(now)
         get, nan = self.values.get, math.nan
-        kw = {}
+        kw = self._template.copy()         # the fields in EscInputs' order, filled below
         for name, what in self._plan:
             if what is None:
                 kw[name] = None          # this bus has no such sensor
@@ -149,7 +154,10 @@ class SensorSnapshot:
                 kw[name] = tuple(nan if sig in hidden else get(sig, nan) for sig in what)
             else:
                 kw[name] = (get(what[0], nan), get(what[1], nan), get(what[2], nan), get(what[3], nan))
-        kw["faults"] = frozenset(INPUT_FRAMES[f] for f in stale) | implausible
+        if stale or implausible:
+            kw["faults"] = frozenset(INPUT_FRAMES[f] for f in stale) | implausible
+        else:
+            kw["faults"] = _NONE         # (what the line above gives then: the empty frozenset)
         if invalid:
             kw["faults"] |= frozenset(E2E_FAULTS[f] for f in invalid if f not in stale)
         if self.redundancy is not None:
@@ -162,4 +170,23 @@ class SensorSnapshot:
                 for fault in inconsistent:     # the named sensor's value is not handed over
                     name = INCONSISTENT_FIELD[fault]
                     kw[name] = (nan,) * 4 if name == "wheel_speed" else nan
+        return _esc_inputs(kw)
+
+
+_NONE: frozenset[str] = frozenset()
+_ESC_INPUT_FIELDS = tuple(f.name for f in fields(EscInputs))
+# EscInputs is a frozen dataclass: its __init__ sets its 11 fields one by one through
+# object.__setattr__ (2.7 us, about a tenth of inputs()). Built every cycle from a dict that
+# already holds every field in the class's order, the instance's __dict__ is filled in one
+# go instead (0.4 us): the same immutable value (equal, hashed, printed and pickled alike, the
+# fields in the same order; tests/test_runtime_snapshot_inputs.py). Only while the class has
+# no __post_init__ and no __slots__ (nothing else its __init__ would do); otherwise __init__.
+_PLAIN_INIT = not hasattr(EscInputs, "__post_init__") and not hasattr(EscInputs, "__slots__")
+
+
+def _esc_inputs(kw: dict) -> EscInputs:
+    if not _PLAIN_INIT:
         return EscInputs(**kw)
+    inputs = object.__new__(EscInputs)
+    inputs.__dict__.update(kw)
+    return inputs
