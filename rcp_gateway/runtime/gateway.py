@@ -53,6 +53,13 @@ MAX_BUS_FRAMES_PER_S = 1_000_000 / 47
 LINK_DOWN_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF})
 
 
+_FAULT_BITS = frozenset(FAULT_NAMES)
+# GW_Status' values in their order (the fault bits last, as FAULT_NAMES), all 0: the template
+# _status_message fills each cycle
+_STATUS_TEMPLATE = dict.fromkeys(("algorithm", "esc_active", "steer_state", "cycle_counter", "yaw_moment_demand",
+                                  "cycle_lateness", *FAULT_NAMES), 0)
+
+
 def is_link_down(err: can.CanError) -> bool:
     return getattr(err, "error_code", None) in LINK_DOWN_ERRNOS
 
@@ -149,6 +156,7 @@ class Gateway:
         # the status frame's saturating signals, clamped to the DBC's ranges (the codec would reject)
         self._yaw_moment_range = codec.signal_range("yaw_moment_demand")
         self._lateness_range = codec.signal_range("cycle_lateness")
+        self._status_template = dict(_STATUS_TEMPLATE)
         vehicle = vehicle or ControllerVehicleParams.from_toml()
         self.max_pressure_bar = vehicle.max_pressure_bar
         # A limit the command frame cannot carry would be clipped by the encoder, not obeyed.
@@ -248,9 +256,12 @@ class Gateway:
     def _drain(self, now: float) -> None:
         lower = self._drained_at
         self._overflow = False
+        # (what every frame needs, looked up once per cycle: ~8.5 frames a cycle)
+        recv, xcp, counters, channel = self.bus.recv, self.xcp, self.counters, self._channel
+        arrival, frames_of, update = self._arrival, self._frames_of, self.snapshot.update
         for _ in range(self._drain_limit):
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msg = recv(timeout=0.0)
             except can.CanError as err:
                 self._bus_error = True
                 if is_link_down(err):
@@ -261,29 +272,29 @@ class Gateway:
                 return
             if self.bus_down and not self.config.transmit:
                 self._link_back()          # listen-only: a frame that comes in is the probe
-            if self.xcp is not None and self.xcp.take(msg):
+            if xcp is not None and xcp.take(msg):
                 continue               # XCP master -> slave: not a DBC frame
-            self.counters.frames_received += 1
-            t = self._arrival(msg, lower, now)
+            counters.frames_received += 1
+            t = arrival(msg, lower, now)
             if msg.is_error_frame:             # the controller reports a bus error (still rejected below)
                 self.bus_health.error_frame(msg, t)
                 self._bus_error = True
-            if self._channel is not None and str(msg.channel) != self._channel:
+            if channel is not None and str(msg.channel) != channel:
                 continue               # another channel of a multi-channel interface: not the source's bus
             try:
-                frames = self._frames_of(msg)
+                frames = frames_of(msg)
             except FrameError as err:
-                self.counters.frames_rejected += 1          # counted by reason by the source (codec.stats)
-                self.counters.rejected_by_frame[f"0x{msg.arbitration_id:03X}:{err.reason}"] += 1
+                counters.frames_rejected += 1          # counted by reason by the source (codec.stats)
+                counters.rejected_by_frame[f"0x{msg.arbitration_id:03X}:{err.reason}"] += 1
                 if err.reason == "bad_crc" and msg.arbitration_id in self._frame_names:
                     self.snapshot.integrity_error(self._frame_names[msg.arbitration_id], t)
                 continue
             if not frames:
                 if self._is_output(msg):
-                    self.counters.frames_foreign_command += 1   # another node sends our frames
+                    counters.frames_foreign_command += 1   # another node sends our frames
                 continue       # (error and remote frames are not our frames: the codec rejects them)
             for frame in frames:
-                self.snapshot.update(frame, t)
+                update(frame, t)
         # bound reached: frames are left for the next cycle, and this one commands nothing
         self._overflow = True
         self.counters.rx_overflows += 1
@@ -314,11 +325,15 @@ class Gateway:
             implausible = sorted(f for f in stale if f in INPUT_FAULTS
                                  and INPUT_FAULTS[f].status_bit in (IMPLAUSIBLE_BIT, INCONSISTENT_BIT))
             return passive_command(implausible[0] if implausible else command.fault or sorted(stale)[0])
-        if not all(math.isfinite(p) and 0.0 <= p <= self.max_pressure_bar for p in command.target_pressure_bar):
-            return passive_command("controller_output_invalid")
+        # (loops, not all() over a generator: the same tests in the same order, every cycle)
+        pmax, isfinite = self.max_pressure_bar, math.isfinite
+        for p in command.target_pressure_bar:
+            if not (isfinite(p) and 0.0 <= p <= pmax):
+                return passive_command("controller_output_invalid")
         tmax = self.max_motor_torque
-        if not all(math.isfinite(t) and -tmax <= t <= tmax for t in command.motor_torque):
-            return passive_command("controller_output_invalid")   # also: torque on a car without machines
+        for t in command.motor_torque:
+            if not (isfinite(t) and -tmax <= t <= tmax):
+                return passive_command("controller_output_invalid")   # also: torque on a car without machines
         return command
 
     def _motor_message(self, command: EscCommand, now: float) -> can.Message:
@@ -335,29 +350,28 @@ class Gateway:
         overrun = self._ratekeeper is not None and self._ratekeeper.overruns > self._overrun_seen
         if self._ratekeeper is not None:
             self._overrun_seen = self._ratekeeper.overruns
-        faults = {name: 0 for name in FAULT_NAMES}
+        # every signal of the frame, in the order it always had, the fault bits 0 (a copy of
+        # the template made once: cheaper than building the dict each cycle)
+        values = self._status_template.copy()
         unnamed = False
         for f in input_faults:
             spec = INPUT_FAULTS.get(f)
             bit = spec.status_bit if spec else None
-            if bit in faults:
-                faults[bit] = 1
+            if bit in _FAULT_BITS:
+                values[bit] = 1
             else:
                 unnamed = True    # a fault without a bit of its own must not crash the cycle
-        faults["fault_invalid_input"] = int((command.fault not in (None, *BUS_FAULTS)
+        values["fault_invalid_input"] = int((command.fault not in (None, *BUS_FAULTS)
                                              and not input_faults) or unnamed)   # those: fault_bus_error
-        faults["fault_overrun"] = int(overrun)
-        faults["fault_bus_error"] = int(self._bus_error or self._overflow or self.bus_health.state is not None)
+        values["fault_overrun"] = int(overrun)
+        values["fault_bus_error"] = int(self._bus_error or self._overflow or self.bus_health.state is not None)
         self._bus_error = False
-        values = {
-            "algorithm": int(self.controller.algorithm),
-            "esc_active": int(command.active),
-            "steer_state": int(command.steer_state),
-            "cycle_counter": self.counters.cycles % 65536,
-            "yaw_moment_demand": _clamp(command.yaw_moment_demand, self._yaw_moment_range),
-            "cycle_lateness": _clamp(lateness, self._lateness_range),
-            **faults,
-        }
+        values["algorithm"] = int(self.controller.algorithm)
+        values["esc_active"] = int(command.active)
+        values["steer_state"] = int(command.steer_state)
+        values["cycle_counter"] = self.counters.cycles % 65536
+        values["yaw_moment_demand"] = _clamp(command.yaw_moment_demand, self._yaw_moment_range)
+        values["cycle_lateness"] = _clamp(lateness, self._lateness_range)
         return self.codec.message(STATUS_FRAME, values, now)
 
     def send(self, msg: can.Message) -> None:
