@@ -77,7 +77,9 @@ class SensorSnapshot:
         self._plan = self._input_plan()
         self.redundancy = RedundancyCheck(redundancy) if redundancy is not None else None
         self._timeout_list = tuple(self.timeouts.items())
-        self._checked: dict[str, bool] = {}     # signal -> has a plausibility rule (asked once)
+        # frame -> (its alive counter signal or None, its cycle time, {its signals in the order
+        # they come: those with a plausibility rule}): what update() needs, looked up once a frame
+        self._update_plan = {f: (self._counter_of.get(f), self._cycle[f], {}) for f in self.expected}
         # every EscInputs field, in the class's order (inputs() fills a copy of it)
         self._template = dict.fromkeys(_ESC_INPUT_FIELDS)
 
@@ -97,26 +99,36 @@ class SensorSnapshot:
 
     def update(self, frame: Frame, t: float) -> None:
         """Fold in a decoded frame that arrived at t (gateway clock)."""
-        if frame.name in self.timeouts:
-            counter = frame.values.get(self._counter_of.get(frame.name))
+        name = frame.name
+        plan = self._update_plan.get(name)
+        if plan is None:
+            return         # not a frame this bus is expected to carry
+        counter_signal, cycle, checked_of = plan
+        values = frame.values
+        if counter_signal is not None:
+            counter = values.get(counter_signal)
             # (a frame filled from a foreign bus through a signal map carries no counter of ours)
-            if counter is not None and not self.e2e.accept(frame.name, int(counter), t):
+            if counter is not None and not self.e2e.accept(name, int(counter), t):
                 return     # repeated or out of sequence: not used (runtime.e2e)
-            values = frame.values
-            self.values.update(values)
-            self.received_at[frame.name] = t
-            if self.plausibility is not None:
+        self.values.update(values)
+        self.received_at[name] = t
+        if self.plausibility is not None:
+            # only the signals with a rule (check() passes any other at once), in the frame's
+            # order: found once per frame and order of its signals (a frame of a given name
+            # always carries the same ones), most frames carry none
+            keys = tuple(values)
+            checked = checked_of.get(keys)
+            if checked is None:
+                rule = self.plausibility.limits.rule
+                checked = tuple(sig for sig in keys if rule(sig) is not None)
+                if len(checked_of) < 64:       # (bounded, whatever a source sends)
+                    checked_of[keys] = checked
+            if checked:
                 # the sample's own time if it has one (spacing as sampled), else the arrival
                 stamp = frame.timestamp if frame.timestamp else t
-                check, checked, cycle = self.plausibility.check, self._checked, self._cycle[frame.name]
-                for sig, v in values.items():
-                    # only the signals with a rule (check() passes any other at once), in the
-                    # frame's order as before
-                    is_checked = checked.get(sig)
-                    if is_checked is None:
-                        is_checked = checked[sig] = self.plausibility.limits.rule(sig) is not None
-                    if is_checked:
-                        check(sig, v, stamp, t, cycle)
+                check = self.plausibility.check
+                for sig in checked:
+                    check(sig, values[sig], stamp, t, cycle)
 
     def integrity_error(self, frame_name: str, t: float) -> None:
         """A frame of this name failed its CRC (the codec rejected it): E2E hysteresis."""
