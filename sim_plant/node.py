@@ -82,6 +82,9 @@ class PlantNode:
         self._signals = {f: codec.signal_names(f) for f in self.frames}
         self._cycle = {f: codec.cycle_time(f) for f in self.frames}
         self._k = {f: 0 for f in self.frames}           # absolute schedule: start + k * cycle
+        self._due = {f: start + self._k[f] * self._cycle[f] for f in self.frames}   # that time, for the k now
+        # per frame: (signal, is its alive counter), so a send only looks values up
+        self._plan = {f: tuple((sig, sig.endswith("_counter")) for sig in self._signals[f]) for f in self.frames}
         self._start = start
         self._next_due = start                           # earliest start + k * cycle of any frame
         self._alive = Counter()                          # 4-bit alive counters per frame
@@ -177,25 +180,22 @@ class PlantNode:
         if self._next_due > t + eps:
             return          # (most ticks: every frame's due time is the one below, unchanged)
         measurements = None
+        due = self._due
         for name in self.frames:
-            due = self._start + self._k[name] * self._cycle[name]
-            if due > t + eps:
+            if due[name] > t + eps:
                 continue
             # a frame is sent once per tick even if ticks are coarser than its cycle
             while self._start + self._k[name] * self._cycle[name] <= t + eps:
                 self._k[name] += 1
+            due[name] = self._start + self._k[name] * self._cycle[name]
             if measurements is None:
                 measurements = self.plant.measurements()
                 if self._motor_id is not None:    # the machines' own torque estimate: the true torque
                     measurements.update(zip((f"motor_torque_{w}" for w in WHEELS), self.plant.motor_torque))
                 if self.sensor_faults is not None:
                     measurements = self.sensor_faults.apply(t, measurements)
-            values = {}
-            for sig in self._signals[name]:
-                if sig.endswith("_counter"):
-                    values[sig] = self._alive[name] % 16
-                else:
-                    values[sig] = measurements[sig]
+            alive = self._alive[name] % 16
+            values = {sig: alive if counter else measurements[sig] for sig, counter in self._plan[name]}
             self._alive[name] += 1
             try:
                 msg = self.codec.message(name, values, timestamp=t)
@@ -207,4 +207,4 @@ class PlantNode:
                 self.counters.frames_sent += 1
             except can.CanError:
                 self.counters.send_errors += 1
-        self._next_due = min((self._start + self._k[f] * self._cycle[f] for f in self.frames), default=math.inf)
+        self._next_due = min((due[f] for f in self.frames), default=math.inf)

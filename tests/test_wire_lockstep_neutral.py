@@ -71,3 +71,19 @@ def test_command_source_check_shortcut_changes_nothing(seed):
         assert (a.ambiguous, a.duplicates, a.conflict_cycles) == (b.ambiguous, b.duplicates, b.conflict_cycles)
     assert [e.to_dict() for e in a.episodes] == [e.to_dict() for e in b.episodes]
     assert a.episodes, "the random traffic should have made the source ambiguous at least once"
+
+
+def test_codec_builds_the_same_message_and_frame_as_the_constructors():
+    import can
+    from rcp_gateway.wire import codec as C
+    fields = [f for f in can.Message.__slots__ if f != "__weakref__"]
+    for frame_id, data, ts in ((0x3A0, bytes(range(8)), 0.005), (0x0C0, b"", 0.0), (0x7FF, b"\xff" * 8, 12.25)):
+        a = can.Message(arbitration_id=frame_id, is_extended_id=False, data=data, timestamp=ts)
+        b = C._data_frame(frame_id, data, ts)
+        assert type(a) is type(b) and a.equals(b)
+        assert [(type(getattr(a, f)), getattr(a, f)) for f in fields] == [(type(getattr(b, f)), getattr(b, f)) for f in fields]
+    f = C._frame("SAS_Steering", 0xC0, {"x": 1.0}, 0.01)
+    g = C.Frame("SAS_Steering", 0xC0, {"x": 1.0}, 0.01)
+    assert f == g and repr(f) == repr(g) and vars(f) == vars(g)
+    with pytest.raises(AttributeError):
+        f.name = "other"     # still frozen

@@ -141,6 +141,62 @@ class Frame:
     timestamp: float = 0.0
 
 
+_new = object.__new__
+
+
+def _frame(name: str, frame_id: int, values, timestamp: float) -> Frame:
+    """Frame(name, frame_id, values, timestamp), its fields put straight into the instance's
+    dict: a frozen dataclass' __init__ sets each through object.__setattr__, about 4x the time
+    (a decoded frame per frame on the bus). The same object: equality, hash, repr, frozen."""
+    frame = _new(Frame)
+    d = frame.__dict__
+    d["name"] = name
+    d["frame_id"] = frame_id
+    d["values"] = values
+    d["timestamp"] = timestamp
+    return frame
+
+
+def _data_frame_checked():
+    """_data_frame(frame_id, data, timestamp): can.Message(arbitration_id=frame_id,
+    is_extended_id=False, data=data, timestamp=timestamp) with its fields set directly
+    (python-can's constructor parses and checks arguments that are known here: about half
+    its time). Used only if it gives what the constructor gives, field for field, in this
+    version of python-can; else the constructor itself."""
+    message = can.Message
+
+    def constructed(frame_id: int, data: bytes, timestamp: float) -> can.Message:
+        return message(arbitration_id=frame_id, is_extended_id=False, data=data, timestamp=timestamp)
+
+    def direct(frame_id: int, data: bytes, timestamp: float) -> can.Message:
+        msg = _new(message)
+        msg.timestamp = timestamp
+        msg.arbitration_id = frame_id
+        msg.is_extended_id = False
+        msg.is_remote_frame = False
+        msg.is_error_frame = False
+        msg.channel = None
+        msg.is_fd = False
+        msg.is_rx = True
+        msg.bitrate_switch = False
+        msg.error_state_indicator = False
+        msg.data = bytearray(data)
+        msg.dlc = len(data)
+        return msg
+
+    fields = [f for f in getattr(message, "__slots__", ()) if f != "__weakref__"]
+    a, b = constructed(0x123, b"\x01\x02", 1.5), direct(0x123, b"\x01\x02", 1.5)
+    try:
+        same = bool(fields) and all(type(getattr(a, f)) is type(getattr(b, f)) and getattr(a, f) == getattr(b, f)
+                                    for f in fields)
+    except AttributeError:     # a field the constructor sets and `direct` does not
+        same = False
+    return direct if same else constructed
+
+
+_data_frame = _data_frame_checked()
+
+
 @dataclass
 class CodecStats:
     decoded: Counter = field(default_factory=Counter)   # by frame name
@@ -352,12 +408,12 @@ class Codec:
             # integrity first: a damaged frame is named as such, whatever else its bits say
             self._reject("bad_crc", f"{message.name} (0x{frame_id:X}): CRC 0x{data[spec.crc_byte]:02X}, "
                                     f"payload {data.hex()} gives 0x{_e2e_crc(frame_id, data, spec.crc_byte):02X}")
-        if int.from_bytes(data, "little") & spec.reserved_mask:
+        if spec.reserved_mask and int.from_bytes(data, "little") & spec.reserved_mask:
             self._reject("reserved_bits", f"{message.name} (0x{frame_id:X}): reserved bits set "
                                           f"in {data.hex()}")
         if spec.fast_decode is not None and (values := spec.fast_decode(data)) is not None:
             self.stats.decoded[message.name] += 1   # (None: a value out of range, said below)
-            return Frame(message.name, frame_id, values, timestamp)
+            return _frame(message.name, frame_id, values, timestamp)
         if spec.layout is not None:
             dbc_values = spec.layout.decode(data)     # same numbers as cantools', without its generality
         else:
@@ -375,7 +431,9 @@ class Codec:
     # -- encode ---------------------------------------------------------------
     def encode(self, name: str, values: Mapping[str, float]) -> bytes:
         """SI values (code names) -> payload. Every signal of the frame must be given."""
-        spec = self._spec_by_name(name)
+        return self._encode(self._spec_by_name(name), name, values)
+
+    def _encode(self, spec: _MessageSpec, name: str, values: Mapping[str, float]) -> bytes:
         if spec.fast_encode is not None and (data := spec.fast_encode(values)) is not None:
             self.stats.encoded[name] += 1           # (None: something to reject, said below)
             return data
@@ -420,8 +478,7 @@ class Codec:
     def message(self, name: str, values: Mapping[str, float], timestamp: float = 0.0) -> can.Message:
         """Encode into a python-can Message ready to send."""
         spec = self._spec_by_name(name)
-        return can.Message(arbitration_id=spec.message.frame_id, is_extended_id=False,
-                           data=self.encode(name, values), timestamp=timestamp)
+        return _data_frame(spec.message.frame_id, self._encode(spec, name, values), timestamp)
 
     def command_message(self, target_pressure_bar: Sequence[float], control_mode: int,
                         timestamp: float = 0.0) -> can.Message:

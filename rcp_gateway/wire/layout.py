@@ -115,7 +115,14 @@ class MessageLayout:
         out = []
         for i, (f, s) in enumerate(zip(self._fields, signals)):
             x = "xl" if f.little else "xb"
-            dec.append(f"    r = ({x} >> {f.shift}) & {f.mask}" if f.shift else f"    r = {x} & {f.mask}")
+            bits = f"({x} >> {f.shift}) & {f.mask}" if f.shift else f"{x} & {f.mask}"
+            if s.to_si is None and f.identity and not f.sign_bit and s.low <= 0 and f.mask <= s.high:
+                # an unsigned integer whose every raw value is in range (a flag, a counter): the
+                # check below cannot fail and int() of the int is the int itself
+                dec.append(f"    v{i} = {bits}")
+                out.append(f"{s.name!r}: v{i}")
+                continue
+            dec.append(f"    r = {bits}")
             if f.sign_bit:
                 dec += [f"    if r & {f.sign_bit}:", f"        r -= {f.sign_bit << 1}"]
             dec.append("    v = r" if f.identity else f"    v = r * {c(f.scale)} + {c(f.offset)}")
@@ -127,6 +134,15 @@ class MessageLayout:
         enc = ["def encode(values):", f"    if len(values) != {len(signals)}:", "        return None",
                "    le = be = 0", "    try:"]
         for f, s in zip(self._fields, signals):
+            hi = f.mask >> 1 if f.sign_bit else f.mask
+            if (s.to_si is None and f.identity and float(s.minimum).is_integer() and float(s.maximum).is_integer()
+                    and s.minimum - 1 < s.low and s.high < s.maximum + 1 and -f.sign_bit <= s.minimum and s.maximum <= hi):
+                # an integer in [low, high] is in [minimum, maximum] (integers, less than a bit
+                # apart from low and high): the clamps below leave it, round() of it is itself
+                # and the field holds it, so only the range check can say no
+                enc += [f"        v = int(values[{s.name!r}])", f"        if not ({c(s.low)} <= v <= {c(s.high)}):",
+                        "            return None", f"        {'le' if f.little else 'be'} |= (v & {f.mask}) << {f.shift}"]
+                continue
             if s.to_si is None:
                 enc.append(f"        v = int(values[{s.name!r}])")
             elif s.to_si == 1.0:
@@ -143,7 +159,6 @@ class MessageLayout:
                 enc.append(f"        r = round((v - {c(f.offset)}) / {c(f.scale)})")
             else:
                 enc.append(f"        r = {c(f.to_raw)}(v)")
-            hi = f.mask >> 1 if f.sign_bit else f.mask
             enc += [f"        if not ({-f.sign_bit} <= r <= {hi}):", "            return None",
                     f"        {'le' if f.little else 'be'} |= (r & {f.mask}) << {f.shift}"]
         enc += ["    except (KeyError, TypeError, ValueError, OverflowError):", "        return None"]
