@@ -24,7 +24,7 @@ from .sensors import CHANNELS, MEASUREMENT_NAMES, SensorConfig, build_sensor_arr
 __all__ = ["Plant", "PlantConfig", "SensorConfig", "simulate_open_loop", "TRUTH_NAMES", "MEASUREMENT_NAMES"]
 
 _BLOCK = 2048          # steps per noise / steering block
-_REC_ROWS = 256        # steps per kernel call while recording the truth (record_truth)
+_REC_ROWS = 4096       # rows of record_truth()'s buffer: the kernel fills it, full ones are kept
 _NUMBER = (int, float, np.floating, np.integer)
 
 
@@ -126,15 +126,14 @@ class Plant:
             n = min(target, self._blk_start + _BLOCK) - self._i
             if keep:
                 n = min(n, _REC_ROWS)
-                rp[0] = 0
+                if rp[0] + n > _REC_ROWS:
+                    self._keep_recorded()
             run_steps(self._i, n, self.dt, self._x, self._p, self._drive_share, self._drv,
                       self._swa, self._blk_start, self._noise, self._blk_start,
                       self._pressure, self._hbuf, self._cmd, self._hp,
                       self._mtorque, self._mbuf, self._mcmd, self._mp, self._truth,
                       s.ch_int, s.ch_f, s.ch_state, s.ch_ring, s.held, s.g_f, s.g_delay_steps,
                       _rec_every, rt, rm, rp, self._last_eval)
-            if keep:
-                self._rec_rows.append(rt[:n, self._rec_index])   # (a copy: the buffer is reused)
             self._i += n
 
     # --- HCU ----------------------------------------------------------------------------
@@ -215,8 +214,16 @@ class Plant:
         self._rec_rows = []
         self._rec_buf = (np.empty((_REC_ROWS, NT)), np.empty((_REC_ROWS, len(CHANNELS))), np.zeros(1, dtype=np.int64))
 
+    def _keep_recorded(self) -> None:
+        """Move the buffer's rows (the kernel's rec_pos of them) to the kept ones, their `index` columns."""
+        rt, _rm, rp = self._rec_buf
+        if rp[0]:
+            self._rec_rows.append(rt[:rp[0], self._rec_index])   # (a copy: the buffer is reused)
+            rp[0] = 0
+
     def recorded_truth(self) -> np.ndarray:
         """The rows kept since record_truth(): one per step, (steps, len(index))."""
+        self._keep_recorded()
         if not self._rec_rows:
             return np.zeros((0, len(self._rec_index)))
         return np.concatenate(self._rec_rows)

@@ -25,22 +25,46 @@ def test_distances_to_polyline_same_bits_as_one_call_per_point(monkeypatch):
         assert metrics._distances_to_polyline(px, py, xs, ys).tobytes() == one_by_one.tobytes()
 
 
-def _run(**kw):
+def _run(listen=True, **kw):
     frames = []
+    listeners = (lambda m: frames.append((m.arbitration_id, bytes(m.data), m.timestamp)),) if listen else ()
     r = simulate("sine-with-dwell", "yaw-rate", maneuver_params={"amplitude_deg": 270.0},
-                 bus_listeners=(lambda m: frames.append((m.arbitration_id, bytes(m.data), m.timestamp)),), **kw)
+                 bus_listeners=listeners, **kw)
     return r, frames
+
+
+def _same_run(a, b):
+    assert a.truth.keys() == b.truth.keys() and a.gateway.keys() == b.gateway.keys()
+    for k in a.truth:
+        assert a.truth[k].tobytes() == b.truth[k].tobytes(), k
+    for k in a.gateway:
+        assert a.gateway[k].tobytes() == b.gateway[k].tobytes(), k
+    da, db = a.to_dict(), b.to_dict()
+    da.pop("timing"), db.pop("timing")
+    assert da == db
 
 
 def test_deferred_plant_steps_same_as_a_step_per_tick():
     """Without tick hooks the node runs the plant's steps of idle ticks later, in one call; a
-    hook that does nothing makes it step every tick: frames and truth must be the same."""
+    hook that does nothing makes it step every tick: frames and truth must be the same. Without
+    listeners either, the clock calls the node directly."""
     deferred, f1 = _run()
     eager, f2 = _run(tick_hooks=(lambda t, node, gw: None,))
-    assert f1 == f2
-    assert deferred.truth.keys() == eager.truth.keys()
-    for k in deferred.truth:
-        assert deferred.truth[k].tobytes() == eager.truth[k].tobytes(), k
+    assert f1 == f2 and len(f1) > 5000
+    _same_run(deferred, eager)
+    direct, _ = _run(listen=False)
+    _same_run(direct, eager)
+
+
+def test_e2e_crc_from_its_seed_is_the_crc():
+    import os
+    import random
+    from rcp_gateway.wire.codec import _crc_seed, _e2e_crc, _e2e_crc_from
+    rng = random.Random(1)
+    for _ in range(5000):
+        frame_id, n = rng.randrange(0x800), rng.randrange(1, 9)
+        data, k = os.urandom(n), rng.randrange(n)
+        assert _e2e_crc_from(_crc_seed(frame_id), data, k) == _e2e_crc(frame_id, data, k)
 
 
 class _PlainMonitor(CommandSourceMonitor):

@@ -463,7 +463,7 @@ def thesis_indexes(t, x, y, yaw, yaw_rate, steering_wheel_angle, *, bos=None, co
     return out
 
 
-_GRID = 1 << 18      # elements per block of _distances_to_polyline (a few MB per temporary)
+_GRID = 1 << 15      # elements per block of _distances_to_polyline (256 kB temporaries: 3x quicker than 2 MB ones)
 
 
 def _distances_to_polyline(px: np.ndarray, py: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:

@@ -166,7 +166,8 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
                     for listener in bus_listeners:
                         listener(msg)
 
-        clock.on_tick(on_tick)
+        # nothing but the node at a tick (no hooks, no recording): the clock calls it directly
+        clock.on_tick(on_tick if tick_hooks or tap is not None else node.tick)
         for fb in fault_buses.values():   # delayed frames leave on the 1 ms tick, not the sender's next call
             clock.on_tick(lambda t, fb=fb: fb.pump())
         wall0, cpu0 = time.perf_counter(), time.process_time()

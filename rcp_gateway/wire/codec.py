@@ -230,6 +230,7 @@ class _MessageSpec:
     counter: str | None = None       # E2E: code name of the alive counter
     fast_decode: object = None   # layout's straight-line decode/encode in SI (None: general path only)
     fast_encode: object = None
+    crc_seed: int | None = None      # E2E: the CRC register after the data ID (_e2e_crc_from)
 
     @property
     def name(self) -> str:
@@ -323,7 +324,8 @@ class Codec:
             elif layout is not None:
                 fast = _with_crc(layout, specs, crc_signal, crc_byte, message.frame_id)
             spec = _MessageSpec(message, tuple(specs), full & ~_used_bits(message), layout,
-                                crc_byte, crc_signal, counter if crc_byte is not None else None, *fast)
+                                crc_byte, crc_signal, counter if crc_byte is not None else None, *fast,
+                                _crc_seed(message.frame_id) if crc_byte is not None else None)
             by_id[message.frame_id] = spec
             by_name[message.name] = spec
         return db, by_id, by_name
@@ -404,7 +406,7 @@ class Codec:
         if len(data) != message.length:
             self._reject("wrong_dlc", f"{message.name} (0x{frame_id:X}): DLC {len(data)}, "
                                       f"DBC says {message.length}")
-        if spec.crc_byte is not None and data[spec.crc_byte] != _e2e_crc(frame_id, data, spec.crc_byte):
+        if spec.crc_byte is not None and data[spec.crc_byte] != _e2e_crc_from(spec.crc_seed, data, spec.crc_byte):
             # integrity first: a damaged frame is named as such, whatever else its bits say
             self._reject("bad_crc", f"{message.name} (0x{frame_id:X}): CRC 0x{data[spec.crc_byte]:02X}, "
                                     f"payload {data.hex()} gives 0x{_e2e_crc(frame_id, data, spec.crc_byte):02X}")
@@ -518,6 +520,23 @@ def _e2e_crc(frame_id: int, data: bytes, crc_byte: int) -> int:
     return crc8_sae_j1850(frame_id.to_bytes(2, "little") + data[:crc_byte] + data[crc_byte + 1:])
 
 
+def _crc_seed(frame_id: int) -> int:
+    """The CRC register after the data ID of a frame (the same for every frame of that ID)."""
+    table, crc = _CRC_TABLE, _CRC_INIT
+    for b in frame_id.to_bytes(2, "little"):
+        crc = table[crc ^ b]
+    return crc
+
+
+def _e2e_crc_from(seed: int, data: bytes, crc_byte: int) -> int:
+    """_e2e_crc(frame_id, data, crc_byte) from seed = _crc_seed(frame_id): the same table walk,
+    the data ID's two steps done once per frame ID instead of once per frame."""
+    table, crc = _CRC_TABLE, seed
+    for b in data[:crc_byte] + data[crc_byte + 1:]:
+        crc = table[crc ^ b]
+    return crc ^ _CRC_XOR
+
+
 _CRC_KEY = "__e2e_crc__"
 
 
@@ -526,24 +545,20 @@ def _with_crc(layout: MessageLayout, specs, crc_signal: str, crc_byte: int, fram
     is checked before decoding (Codec.decode_raw), so decode drops its field; encode writes 0
     into it and then the CRC of the rest, as the general path does."""
     crc_spec = _SignalSpec(crc_signal, _CRC_KEY, None, 0.0, 255.0, 0.0, 255.0)
-    decode, encode = layout.compile_si((*specs, crc_spec))
-    data_id = frame_id.to_bytes(2, "little")
-
-    def decode_protected(data):
-        values = decode(data)
-        if values is not None:
-            del values[_CRC_KEY]
-        return values
+    # the CRC field: 0 on encode, left out of decode (it is the last signal, so the values'
+    # order is the same as decoding it and deleting it)
+    decode, encode = layout.compile_si((*specs, crc_spec), zero=crc_signal)
+    seed = _crc_seed(frame_id)
 
     def encode_protected(values):
         if _CRC_KEY in values:
             return None                       # not a signal of ours: the general path says so
-        data = encode({**values, _CRC_KEY: 0})
+        data = encode(values)
         if data is None:
             return None
-        crc = crc8_sae_j1850(data_id + data[:crc_byte] + data[crc_byte + 1:])
+        crc = _e2e_crc_from(seed, data, crc_byte)
         return data[:crc_byte] + bytes((crc,)) + data[crc_byte + 1:]
-    return decode_protected, encode_protected
+    return decode, encode_protected
 
 
 _TARGET_NAMES = tuple(f"target_pressure_{w}_bar" for w in WHEELS)

@@ -86,7 +86,7 @@ class MessageLayout:
 
 
     # -- straight-line code for the codec ----------------------------------------------
-    def compile_si(self, signals) -> tuple:
+    def compile_si(self, signals, zero: str | None = None) -> tuple:
         """(decode, encode) functions of this message in the code's SI units, generated once
         as straight-line Python (no loop, no lookups: about 3x quicker than the general
         path). `signals`: the codec's specs in DBC order (dbc_name, name, to_si or None for
@@ -97,7 +97,11 @@ class MessageLayout:
         outside [low, high], a key is unknown, or a raw value does not fit its field.
         None means "take the codec's general path", which then rejects with the reason, so
         both are only ever quicker ways to the same bytes and numbers (the general path's
-        operations, in its order: tests/test_wire_layout.py compares them)."""
+        operations, in its order: tests/test_wire_layout.py compares them).
+
+        zero: the DBC name of an unsigned field whose every raw value is in its range (an E2E
+        CRC byte, filled in afterwards): encode writes 0 there without asking `values` for it
+        (what asking for a 0 would do) and decode leaves it out (its check cannot fail)."""
         if tuple(s.dbc_name for s in signals) != self.names:
             raise ValueError(f"{self.message.name}: signals {[s.dbc_name for s in signals]} are not the layout's {self.names}")
         consts: dict[str, object] = {}
@@ -114,6 +118,10 @@ class MessageLayout:
             dec.append("    xb = int.from_bytes(data, 'big')")
         out = []
         for i, (f, s) in enumerate(zip(self._fields, signals)):
+            if f.name == zero:
+                if f.sign_bit or not (s.to_si is None and f.identity and s.low <= 0 and f.mask <= s.high):
+                    raise ValueError(f"{self.message.name}.{zero}: not a field that can be left out")
+                continue
             x = "xl" if f.little else "xb"
             bits = f"({x} >> {f.shift}) & {f.mask}" if f.shift else f"{x} & {f.mask}"
             if s.to_si is None and f.identity and not f.sign_bit and s.low <= 0 and f.mask <= s.high:
@@ -131,9 +139,12 @@ class MessageLayout:
             out.append(f"{s.name!r}: v{i}")
         dec.append("    return {" + ", ".join(out) + "}")
 
-        enc = ["def encode(values):", f"    if len(values) != {len(signals)}:", "        return None",
+        asked = len(signals) - (zero in self.names)
+        enc = ["def encode(values):", f"    if len(values) != {asked}:", "        return None",
                "    le = be = 0", "    try:"]
         for f, s in zip(self._fields, signals):
+            if f.name == zero:
+                continue                # raw 0: no bits to set
             hi = f.mask >> 1 if f.sign_bit else f.mask
             if (s.to_si is None and f.identity and float(s.minimum).is_integer() and float(s.maximum).is_integer()
                     and s.minimum - 1 < s.low and s.high < s.maximum + 1 and -f.sign_bit <= s.minimum and s.maximum <= hi):
