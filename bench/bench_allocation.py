@@ -3,7 +3,8 @@
     cd /work/main && /tmp/venv/bin/python bench/bench_allocation.py
 
 Prints median / p99 of ControlAllocator.allocate() (the whole call: effectiveness, bounds,
-Hessian update, osqp solve, clipping) and of the osqp solve alone, next to a baseline of a
+Hessian update, osqp solve, clipping), of the osqp solve alone and of BlendedAllocator.step()
+on the suv-in-wheel-motors car (brakes + machines), next to a baseline of a
 tiny numpy operation (a 3x4 @ 4 product) measured in the same run, so the figures can be
 compared across machines. Target: allocate() median under 100 us.
 """
@@ -19,7 +20,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rcp_gateway.algorithms import AllocationConfig, ControlAllocator, ControllerVehicleParams  # noqa: E402
+from rcp_gateway.algorithms.allocation import BlendedAllocator  # noqa: E402
 from rcp_gateway.wire.codec import SteerState  # noqa: E402
+
+MOTOR_CAR = Path(__file__).resolve().parents[1] / "sim_plant" / "vehicles" / "suv_in_wheel_motors.toml"
 
 
 def _stats(samples):
@@ -75,6 +79,16 @@ def measure(n: int = 20000, seed: int = 0) -> dict:
                 solver.solve(raise_error=False)
                 solves.append(time.perf_counter() - t0)
             out["osqp_median_us"], out["osqp_p99_us"] = _stats(solves)
+    # BlendedAllocator.step() (brakes + in-wheel machines, 8 actuators) on the car that has them,
+    # the same demands and angles, a quarter as many steps (each is several times longer)
+    blend = BlendedAllocator(ControllerVehicleParams.from_toml(MOTOR_CAR), None, dt)
+    state = blend.initial_state()
+    steps = []
+    for mz, steer, st, err, fz, fy in demand_sequence(max(n // 4, 200), seed, dt):
+        t0 = time.perf_counter()
+        _, state = blend.step(state, mz, steer, err)
+        steps.append(time.perf_counter() - t0)
+    out["blend_median_us"], out["blend_p99_us"] = _stats(steps[100:])
     B = np.ones((3, 4))
     x = np.ones(4)
     base = []
@@ -94,6 +108,7 @@ def main(n: int = 20000, seed: int = 0) -> None:
                  if method == "qp" else ""))
         if method == "qp":
             print(f"osqp solve() alone     median {r['osqp_median_us']:7.1f} us   p99 {r['osqp_p99_us']:7.1f} us")
+    print(f"blended step() [suv-in-wheel-motors] median {r['blend_median_us']:7.1f} us   p99 {r['blend_p99_us']:7.1f} us")
     print(f"baseline numpy 3x4 @ 4 median {r['baseline_median_us']:7.1f} us   p99 {r['baseline_p99_us']:7.1f} us")
 
 
