@@ -308,16 +308,19 @@ class ControlAllocator:
         else:
             util = self.utilisation(last_pressure_bar, normal_force, lateral_force)
             p, status, iters = self._qp(yaw_moment_demand, B, lo, up, yaw_rate_error, steer_state,
-                                        longitudinal_demand, lateral_demand, util)
+                                        longitudinal_demand, lateral_demand, util, rows)
         realised = (B @ p).tolist()
         return AllocationResult(tuple(p.tolist()), realised[2], realised[0], tuple(lo), tuple(up),
                                 status, iters)
 
-    def _qp(self, mz, B, lo, up, yaw_rate_error, steer_state, fx_dem, fy_dem, util=(0.0,) * 4):
+    def _qp(self, mz, B, lo, up, yaw_rate_error, steer_state, fx_dem, fy_dem, util=(0.0,) * 4, rows=None):
         cfg = self.cfg
         pm = self.p_max
-        wv = self._wv[fy_dem is not None]
-        WB = wv[:, None] * (B * pm)                       # effect per unit scaled pressure, weighted
+        # WB = W_v B p_max, effect per unit scaled pressure, weighted: the products of
+        # wv[:, None] * (B * pm) on B's entries as floats (rows), into the same 3x4 C-order array
+        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
+        bx, by, bz = B.tolist() if rows is None else rows
+        WB = np.array([[wvx * (e * pm) for e in bx], [wvy * (e * pm) for e in by], [wvz * (e * pm) for e in bz]])
         # W_u: brake_weight() and utilisation_share() share their k; the same operations
         if cfg.dynamic:
             k = min(abs(yaw_rate_error) / cfg.weight_full_error, 1.0) if cfg.weight_full_error > 0 else 1.0
@@ -343,7 +346,6 @@ class ControlAllocator:
                        m0[1] * 2.0, (m1[1] + d1) * 2.0,                     # triangle: the order of
                        m0[2] * 2.0, m1[2] * 2.0, (m2[2] + d2) * 2.0,        # self._rows, self._cols
                        m0[3] * 2.0, m1[3] * 2.0, m2[3] * 2.0, (m3[3] + d3) * 2.0])
-        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
         q = -2.0 * WB.T @ np.array([wvx * (0.0 if fx_dem is None else float(fx_dem)),
                                     wvy * (0.0 if fy_dem is None else float(fy_dem)), wvz * float(mz)])
         if self._solver is None:
@@ -531,6 +533,7 @@ class BlendedAllocator:
         self._columns = tuple((m.wheel, gains[m.wheel], m.kind == "brake") for m in self.actuators)
         self._eff_key = None        # the brake effectiveness the cached matrix was built from
         self._eff = None
+        self._eff_cols = None       # the same matrix as its columns of floats
 
     def initial_state(self) -> BlendState:
         return BlendState(tuple(0.0 for _ in self.actuators),
@@ -565,7 +568,7 @@ class BlendedAllocator:
                 cols.append(per_nm if brake else [-x for x in per_nm])
             B = np.array(cols).T
             B.flags.writeable = False
-            self._eff_key, self._eff = key, B
+            self._eff_key, self._eff, self._eff_cols = key, B, cols
         return self._eff
 
     def predicted(self, state: BlendState) -> list[float]:
@@ -628,8 +631,13 @@ class BlendedAllocator:
         n = self.n
         if all(u <= low for u, low in zip(up, lo)):
             return list(lo), "fixed"
-        wv = self._wv[fy_dem is not None]
-        WB = wv[:, None] * (B * self._scale)            # per unit of each actuator's range
+        # WB = W_v B diag(scale), per unit of each actuator's range: the products of
+        # wv[:, None] * (B * self._scale) on the entries as floats, into the same layout (B's:
+        # its columns' rows, transposed)
+        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
+        cols = self._eff_cols if B is self._eff else B.T.tolist()
+        WB = np.array([[wvx * (bx * s), wvy * (by * s), wvz * (bz * s)]
+                       for (bx, by, bz), s in zip(cols, self._scale_floats)]).T
         # H = 2 (WB' WB + zeta diag(wu^2)): the product numpy's (BLAS, as before: another order
         # or FMA would move the last bits), the rest on its entries as floats, the same
         # operations (off the diagonal the sum added zeta * 0.0, as it still does)
@@ -638,7 +646,6 @@ class BlendedAllocator:
         zoff = zeta * 0.0
         zd = [zeta * (w * w) for w in wu]
         Px = np.array([2.0 * (M[i][j] + (zd[i] if i == j else zoff)) for i, j in self._pairs])
-        wvx, wvy, wvz = self._wv_floats[fy_dem is not None]
         q = -2.0 * WB.T @ np.array([wvx * (0.0 if fx_dem is None else float(fx_dem)),
                                     wvy * (0.0 if fy_dem is None else float(fy_dem)), wvz * float(mz)])
         lo_s = [low / s for low, s in zip(lo, self._scale_floats)]
