@@ -26,6 +26,9 @@ CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
 
+# python-can's bus states, looked up once (poll() runs every cycle; the same enum members)
+_STATE_ERROR, _STATE_PASSIVE = can.BusState.ERROR, can.BusState.PASSIVE
+
 ERROR_PASSIVE = "bus_error_passive"
 BUS_OFF = "bus_off"
 
@@ -63,12 +66,12 @@ class BusHealth:
             state = bus.state
         except (NotImplementedError, AttributeError, can.CanError, OSError, ValueError):
             state = None
-        if state == can.BusState.ERROR:
+        if state == _STATE_ERROR:
             self._enter(BUS_OFF)
-        elif state == can.BusState.PASSIVE and self.state is None:
+        elif state == _STATE_PASSIVE and self.state is None:
             self._enter(ERROR_PASSIVE)
         elif (self.state is not None and self._last_error_t is not None
-              and now - self._last_error_t >= self.quiet_s and state != can.BusState.PASSIVE):
+              and now - self._last_error_t >= self.quiet_s and state != _STATE_PASSIVE):
             self.state = None
         return self.state
 

@@ -194,6 +194,7 @@ class Gateway:
         self._drained_at: float | None = None   # last drain that emptied the queue (arrival bound)
         self._overflow = False
         self._drain_limit = config.drain_limit
+        self._period = config.period         # (a property of the frozen config: worked out once)
         self._bus_time = getattr(clock, "bus_time", None)
         self.bus_health = BusHealth()          # error frames, error passive, bus off
         self._ratekeeper: Ratekeeper | None = None
@@ -211,7 +212,8 @@ class Gateway:
         self._drain(now)
         bus_fault = self.bus_health.poll(self.bus, now)
         inputs = self.snapshot.inputs(now)
-        dt = self.config.period if self._last_t is None else min(max(now - self._last_t, 0.25 * self.config.period), 4 * self.config.period)
+        period = self._period
+        dt = period if self._last_t is None else min(max(now - self._last_t, 0.25 * period), 4 * period)
         self._last_t = now
         if self.xcp is not None:   # XCP commands, then calibration applied at this boundary
             self.xcp.before_step(self, now)
