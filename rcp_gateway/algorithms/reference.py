@@ -87,7 +87,7 @@ class ReferenceModel:
         self._init = False
         self._delta: float | None = None
         self._at_speed: tuple | None = None   # (vx, cfg, vehicle, terms): see _speed_terms
-        self._at_step: tuple | None = None    # (terms, dt, coefficients): see _step_terms
+        self._at_step: tuple | None = None    # (matrices, {dt: coefficients}): see _step_terms
 
     def reset(self) -> None:
         self._vy = 0.0
@@ -100,17 +100,6 @@ class ReferenceModel:
     def delta_lagged(self) -> float:
         """The road-wheel angle as the tyres answer it (after the last update)."""
         return 0.0 if self._delta is None else self._delta
-
-    def _tyre_lag(self, delta: float, vx: float, dt: float) -> float:
-        """The steering as the tyres answer it: a first-order lag of length/vx (the
-        single-track model has no tyre dynamics, the car has)."""
-        if self._delta is None:
-            self._delta = delta
-        else:
-            v_min = self.cfg.min_speed
-            tau = self.cfg.tyre_relaxation_length / (v_min if v_min > vx else vx)   # max(vx, v_min)
-            self._delta += dt / (tau + dt) * (delta - self._delta)
-        return self._delta
 
     def _matrices(self, vx: float):
         v = self.v
@@ -148,15 +137,16 @@ class ReferenceModel:
         beta_limit = math.atan(cfg.sideslip_limit_factor * mu_g)
         # steady_state()'s denominator
         ss_den = max(L + v.understeer_gradient * vx * vx, 0.1 * L)
+        tyre_tau = cfg.tyre_relaxation_length / vxc      # the tyre lag's time constant, length / vx
         if vx < cfg.min_speed:
-            return r_limit, beta_limit, ss_den, None, None
+            return r_limit, beta_limit, ss_den, tyre_tau, None, None
         k_model = self.model_understeer_gradient()
         scale = (L + k_model * vx * vx) / max(L + v.understeer_gradient * vx * vx, 0.1 * L)
-        return r_limit, beta_limit, ss_den, self._matrices(vx), scale
+        return r_limit, beta_limit, ss_den, tyre_tau, self._matrices(vx), scale
 
     def _step_terms(self, matrices: tuple, dt: float) -> tuple:
         """The trapezoidal step's coefficients for these matrices and dt (kept like the speed
-        terms: dt is one of a few values cycle after cycle)."""
+        terms, per dt: dt is one of a few values cycle after cycle)."""
         a11, a12, a21, a22, b1, b2 = matrices
         h = 0.5 * dt
         m11, m12, m21, m22 = 1 - h * a11, -h * a12, -h * a21, 1 - h * a22
@@ -172,9 +162,15 @@ class ReferenceModel:
         at = self._at_speed
         if at is None or vx != at[0] or cfg is not at[1] or self.v is not at[2]:
             at = self._at_speed = (vx, cfg, self.v, self._speed_terms(vx))
-        r_limit, beta_limit, ss_den, matrices, scale = at[3]
+        r_limit, beta_limit, ss_den, tyre_tau, matrices, scale = at[3]
         r_ss = vx * delta / ss_den            # steady_state(delta, vx)
-        delta = self._tyre_lag(delta, vx, dt)
+        # The steering as the tyres answer it: a first-order lag of length/vx (the single-track
+        # model has no tyre dynamics, the car has).
+        if self._delta is None:
+            self._delta = delta
+        else:
+            self._delta += dt / (tyre_tau + dt) * (delta - self._delta)
+        delta = self._delta
         if vx < cfg.min_speed:
             # Standstill/creep: kinematic steering, no dynamics worth modelling.
             self._vy, self._r = 0.0, vx * delta / L
@@ -188,12 +184,17 @@ class ReferenceModel:
                 self._vy = -(a22 * b1 - a12 * b2) * delta / det
                 self._r = -(-a21 * b1 + a11 * b2) * delta / det
             else:
-                # (I - hA) x+ = (I + hA) x + dt B u, h = dt / 2; the coefficients kept for
-                # the same matrices and dt (dt > 0 only: dt = -0.0 and 0.0 compare equal)
+                # (I - hA) x+ = (I + hA) x + dt B u, h = dt / 2; the coefficients kept per dt
+                # for the same matrices (dt > 0 only: -0.0 and 0.0 are one key, NaN none)
                 st = self._at_step
-                if st is None or st[0] is not matrices or dt != st[1] or not dt > 0.0:
-                    st = self._at_step = (matrices, dt, self._step_terms(matrices, dt))
-                c11, c12, d1, c21, c22, d2, m11, m12, m21, m22, det = st[2]
+                if st is None or st[0] is not matrices:
+                    st = self._at_step = (matrices, {})
+                terms = st[1].get(dt) if dt > 0.0 else None
+                if terms is None:
+                    terms = self._step_terms(matrices, dt)
+                    if dt > 0.0 and len(st[1]) < 64:
+                        st[1][dt] = terms
+                c11, c12, d1, c21, c22, d2, m11, m12, m21, m22, det = terms
                 r1 = c11 * self._vy + c12 * self._r + d1 * delta
                 r2 = c21 * self._vy + c22 * self._r + d2 * delta
                 self._vy = (m22 * r1 - m12 * r2) / det
