@@ -113,6 +113,8 @@ def run(sizes: dict, progress=print) -> tuple[list[dict], dict]:
         base = al["baseline_p99_us"] if key.endswith("p99_us") else al["baseline_median_us"]
         row("allocation", label, al[key], "us", base, "numpy 3x4 @ 4")
     row("allocation", "allocate() qp median", al["qp_median_us"], "us", 5000.0, "5 ms period (200 Hz)")
+    row("allocation", "blended step() median (in-wheel motors)", al["blend_median_us"], "us",
+        al["baseline_median_us"], "numpy 3x4 @ 4")
 
     progress(f"plant, best of {sizes['plant_reps']} ...")
     pl = raw["plant"] = bench_plant.measure(sizes["plant_reps"])
