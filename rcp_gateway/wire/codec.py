@@ -231,10 +231,10 @@ class _MessageSpec:
     fast_decode: object = None   # layout's straight-line decode/encode in SI (None: general path only)
     fast_encode: object = None
     crc_seed: int | None = None      # E2E: the CRC register after the data ID (_e2e_crc_from)
-
-    @property
-    def name(self) -> str:
-        return self.message.name
+    # the cantools message's name, ID and length, copied: each is a property there, read per frame
+    name: str = ""
+    frame_id: int = 0
+    length: int = 0
 
 
 def default_dbc_path() -> Path:
@@ -325,7 +325,8 @@ class Codec:
                 fast = _with_crc(layout, specs, crc_signal, crc_byte, message.frame_id)
             spec = _MessageSpec(message, tuple(specs), full & ~_used_bits(message), layout,
                                 crc_byte, crc_signal, counter if crc_byte is not None else None, *fast,
-                                _crc_seed(message.frame_id) if crc_byte is not None else None)
+                                _crc_seed(message.frame_id) if crc_byte is not None else None,
+                                message.name, message.frame_id, message.length)
             by_id[message.frame_id] = spec
             by_name[message.name] = spec
         return db, by_id, by_name
@@ -403,7 +404,7 @@ class Codec:
         if spec is None:
             self._reject("unknown_id", f"ID 0x{frame_id:X} is not in the DBC")
         message = spec.message
-        if len(data) != message.length:
+        if len(data) != spec.length:
             self._reject("wrong_dlc", f"{message.name} (0x{frame_id:X}): DLC {len(data)}, "
                                       f"DBC says {message.length}")
         if spec.crc_byte is not None and data[spec.crc_byte] != _e2e_crc_from(spec.crc_seed, data, spec.crc_byte):
@@ -414,8 +415,8 @@ class Codec:
             self._reject("reserved_bits", f"{message.name} (0x{frame_id:X}): reserved bits set "
                                           f"in {data.hex()}")
         if spec.fast_decode is not None and (values := spec.fast_decode(data)) is not None:
-            self.stats.decoded[message.name] += 1   # (None: a value out of range, said below)
-            return _frame(message.name, frame_id, values, timestamp)
+            self.stats.decoded[spec.name] += 1   # (None: a value out of range, said below)
+            return _frame(spec.name, frame_id, values, timestamp)
         if spec.layout is not None:
             dbc_values = spec.layout.decode(data)     # same numbers as cantools', without its generality
         else:
@@ -480,7 +481,7 @@ class Codec:
     def message(self, name: str, values: Mapping[str, float], timestamp: float = 0.0) -> can.Message:
         """Encode into a python-can Message ready to send."""
         spec = self._spec_by_name(name)
-        return _data_frame(spec.message.frame_id, self._encode(spec, name, values), timestamp)
+        return _data_frame(spec.frame_id, self._encode(spec, name, values), timestamp)
 
     def command_message(self, target_pressure_bar: Sequence[float], control_mode: int,
                         timestamp: float = 0.0) -> can.Message:
