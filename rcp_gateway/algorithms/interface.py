@@ -188,11 +188,14 @@ def screen_inputs(inputs: EscInputs, required: frozenset[str],
                 return f"stale_{name}", frozenset()
             if value is None:
                 return f"missing_{name}", frozenset()
-            bad = None if _plainly_good(value, lo, hi) else _bad_value(name, value)
+            # (a float inside its range: _plainly_good's first case, without the call)
+            bad = (None if value.__class__ is float and lo <= value <= hi or _plainly_good(value, lo, hi)
+                   else _bad_value(name, value))
             if bad:
                 return bad, frozenset()
         elif value is not None:
-            bad = None if _plainly_good(value, lo, hi) else _bad_value(name, value)
+            bad = (None if value.__class__ is float and lo <= value <= hi or _plainly_good(value, lo, hi)
+                   else _bad_value(name, value))
             if bad is not None and bad.startswith("invalid_") and name not in flagged:
                 return bad, frozenset()
             if bad is None and name not in flagged:
