@@ -178,8 +178,28 @@ class LogClock:
                 break
 
     def _fill(self, until: float) -> None:
-        while not self.exhausted and (not self._ahead or self._ahead[-1][1] <= until):
-            self._pull()
+        """Pull until a frame later than `until` is ahead (or the log ends): _pull() written
+        out as one loop, since this runs for every frame of the log. _fill_first has pulled
+        the first frame (first_t); last_t and frames_read are brought up to date at the end."""
+        ahead = self._ahead
+        if self.exhausted or (ahead and ahead[-1][1] > until):
+            return
+        status_id = self.status_id
+        n = 0
+        for msg, t in self._it:
+            ahead.append((msg, t))
+            n += 1
+            if status_id is not None and msg.arbitration_id == status_id and not msg.is_extended_id:
+                if self.first_status_t is None:
+                    self.first_status_t = t
+                self.last_status_t = t
+            if t > until:
+                break
+        else:
+            self.exhausted = True
+        if n:
+            self.frames_read += n
+            self.last_t = ahead[-1][1]
 
     def now(self) -> float:
         return self._now
@@ -189,9 +209,12 @@ class LogClock:
         self._started = True
         self._fill(t + self.period + TIME_TOLERANCE_S)
         ahead, push = self._ahead, self.bus.push
-        while ahead and ahead[0][1] <= t + TIME_TOLERANCE_S:
-            msg, self.last_delivered_t = ahead.popleft()
-            push(msg)
+        due = t + TIME_TOLERANCE_S
+        if ahead and ahead[0][1] <= due:
+            while ahead and ahead[0][1] <= due:
+                msg, last = ahead.popleft()
+                push(msg)
+            self.last_delivered_t = last
         self._now = max(self._now, t)
         if ahead and self.last_delivered_t is not None:
             nxt = ahead[0][1]
@@ -429,7 +452,11 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     outputs: Counter = Counter()        # data frames with the gateway's own IDs
 
     def counted(messages):
-        for msg in on_channel(messages):
+        # on_channel's filter written in (one generator less per frame)
+        for msg in messages:
+            if channel is not None and str(msg.channel) != channel:
+                other[str(msg.channel)] += 1      # another tool's frames in a multi-channel log
+                continue
             frames_by_id[msg.arbitration_id] += 1
             if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
                 outputs[msg.arbitration_id] += 1    # (a remote 0x3A0 is no command: was counted as one)
@@ -448,6 +475,7 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     eval_cols = {k: array("d") for k in _EVAL_SIGNALS}
     eval_t = array("d")
     eval_state = {"on": True}
+    samplers = [(eval_cols[k].append, sig) for k, sig in _EVAL_SIGNALS.items()]   # per cycle: no lookups
     wall0 = time.perf_counter()
     last_report = [wall0]
 
@@ -461,8 +489,9 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
                     del col[:]
             else:
                 eval_t.append(now)
-                for k, sig in _EVAL_SIGNALS.items():
-                    eval_cols[k].append(latest.get(sig, math.nan))
+                get = latest.get
+                for append, sig in samplers:
+                    append(get(sig, math.nan))
         if progress is not None:
             w = time.perf_counter()
             if w - last_report[0] >= 0.5:
