@@ -18,8 +18,9 @@ args = ap.parse_args()
 
 
 def load(tree):
-    """That tree's rcp_gateway, imported afresh (the other tree's modules stay alive, renamed away)."""
-    for name in [m for m in sys.modules if m == "rcp_gateway" or m.startswith("rcp_gateway.")]:
+    """That tree's rcp_gateway (and sim_plant), imported afresh (the other tree's modules stay
+    alive, out of sys.modules)."""
+    for name in [m for m in sys.modules if m.split(".")[0] in ("rcp_gateway", "sim_plant")]:
         del sys.modules[name]
     sys.path.insert(0, tree)
     try:
