@@ -38,6 +38,9 @@ AREAS = (
     ("runtime/snapshot", "snapshot + plausibility"),
     ("runtime/plausibility", "snapshot + plausibility"),
     ("runtime/gateway", "gateway cycle (own code)"),
+    ("runtime/redundancy", "redundancy check"),
+    ("runtime/e2e", "E2E check, bus health"),
+    ("runtime/bushealth", "E2E check, bus health"),
     ("runtime/", "clock, ratekeeper"),
     ("algorithms/allocation", "allocation (own code)"),
     ("osqp", "osqp"),
@@ -59,10 +62,21 @@ AREAS = (
 GENERIC = "generic"     # builtins and the standard library: charged to whoever called them
 
 
+def _within_package(key: str) -> str:
+    """The path from the package on ("/can/bus.py", "/rcp_gateway/runtime/gateway.py"), so a
+    checkout's own folder name (/work/wt-runtime/...) cannot match an area's needle."""
+    for root in ("site-packages/", "/rcp_gateway/", "/sim_plant/", "/bench/"):
+        at = key.rfind(root)
+        if at >= 0:
+            return "/" + key[at + len(root):] if root == "site-packages/" else key[at:]
+    return key
+
+
 def area_of(filename: str, func: str) -> str:
     key = f"{filename}:{func}".replace("\\", "/")
     if filename == "~" or "/lib/python3" in key and "site-packages" not in key or key.startswith("<"):
         return GENERIC
+    key = _within_package(key)
     for needle, area in AREAS:
         if needle in key:
             return area
