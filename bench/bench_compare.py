@@ -7,6 +7,8 @@ frames and the gateway's 0x3A0/0x3B0) by recording one lockstep Sine with Dwell 
 and tiling it with shifted timestamps. Then, in the same run, on the same file:
 
 - bare: `can.LogReader` + `cantools` `Database.decode_message` of every frame;
+- read_log alone: our tolerant reader handing out every frame (no decoding), for the share of
+  compare that is reading;
 - compare: `compare_log` (robust reading, our codec, the gateway at 200 Hz with the
   algorithms in shadow mode, intervention counting).
 
@@ -29,6 +31,7 @@ import cantools  # noqa: E402
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams  # noqa: E402
 from rcp_gateway.lockstep.compare import compare_log  # noqa: E402
 from rcp_gateway.lockstep.simulate import simulate  # noqa: E402
+from rcp_gateway.logs.reader import read_log  # noqa: E402
 from rcp_gateway.wire.codec import default_dbc_path  # noqa: E402
 
 
@@ -68,6 +71,15 @@ def bare_decode(path: str) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def read_only(path: str) -> tuple[int, float]:
+    """Our tolerant reader alone (rcp_gateway.logs.reader.read_log), every frame handed out."""
+    n = 0
+    t0 = time.perf_counter()
+    for _ in read_log(path):
+        n += 1
+    return n, time.perf_counter() - t0
+
+
 def measure(minutes: float = 60.0, algorithms: tuple[str, ...] = ("yaw-rate", "lateral-force"),
             keep: str | None = None, out=None) -> dict:
     """Frames per wall second: bare reading + decoding, the compare pipeline without and with
@@ -85,10 +97,12 @@ def measure(minutes: float = 60.0, algorithms: tuple[str, ...] = ("yaw-rate", "l
         write_tiled(one, msgs, 0.0)
         compare_log(one, algorithms, vehicle=vehicle)          # warm-up: imports, first solves
         n_bare, wall_bare = bare_decode(path)
+        n_read, wall_read = read_only(path)
         pipeline = compare_log(path, ("none",), vehicle=vehicle)
         result = compare_log(path, algorithms, vehicle=vehicle)
     return {"frames": frames, "tiles": tiles, "minutes": minutes, "algorithms": algorithms,
             "bare_fps": n_bare / wall_bare, "bare_wall_s": wall_bare,
+            "read_fps": n_read / wall_read, "read_wall_s": wall_read,
             "pipeline_fps": pipeline.frames / pipeline.wall_s, "pipeline_wall_s": pipeline.wall_s,
             "compare_fps": result.frames / result.wall_s, "compare_wall_s": result.wall_s,
             "cycles": result.cycles, "real_time_factor": result.duration_s / result.wall_s,
@@ -109,6 +123,8 @@ def main() -> int:
     bare, pipe, comp = r["bare_fps"], r["pipeline_fps"], r["compare_fps"]
     print(f"  bare python-can LogReader + cantools decode_message: {bare:9.0f} frames/s "
           f"({r['bare_wall_s']:.1f} s)")
+    print(f"  read_log alone (our tolerant reader, no decoding): {r['read_fps']:9.0f} frames/s "
+          f"({r['read_wall_s']:.1f} s), ratio {r['read_fps'] / bare:.2f}")
     print(f"  compare, algorithm 'none' (reading, codec, schedule, snapshot): {pipe:9.0f} frames/s "
           f"({r['pipeline_wall_s']:.1f} s), ratio {pipe / bare:.2f}")
     print(f"  rcp-gateway compare ({', '.join(algorithms)}, {r['cycles']} cycles at 200 Hz): "
