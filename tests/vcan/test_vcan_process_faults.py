@@ -24,6 +24,8 @@ import time
 import can
 import pytest
 
+from rcp_gateway.algorithms import make_controller
+from rcp_gateway.algorithms.interface import INPUT_FAULTS
 from rcp_gateway.wire.bus import BusConfig, open_bus
 from rcp_gateway.wire.codec import COMMAND_FRAME, STATUS_FRAME, WHEELS, Codec
 from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, start_gateway, stop
@@ -143,8 +145,18 @@ def _fresh(msg):
     return not any(v[k] for k in v if k.startswith("fault_") and k != "fault_overrun")
 
 
+# The gateways here run the yaw-rate ESC (start_gateway's default). A status bit stops it only
+# if a fault reported by that bit concerns an input it requires: the hub forces going stale do
+# not (declared inputs; tests/test_declared_inputs.py), so the ESC may and does keep braking then
+# (seen after the outage in the CI guest: fault_hub_force_stale with 39 bar commanded). A bit
+# shared by several faults (e2e, implausible, inconsistent) counts if any of them concerns it.
+_REQUIRED = frozenset(make_controller("yaw-rate").required_inputs)
+_BLOCKING_BITS = frozenset(f.status_bit for f in INPUT_FAULTS.values() if f.inputs & _REQUIRED)
+
+
 def _input_fault(values):
-    return any(values[k] for k in values if k.startswith("fault_") and k not in ("fault_overrun", "fault_bus_error"))
+    """The status frame reports a fault of an input the yaw-rate ESC requires."""
+    return any(values[k] for k in values if k in _BLOCKING_BITS and k != "fault_bus_error")
 
 
 def _passive(values):
