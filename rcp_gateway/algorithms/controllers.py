@@ -25,13 +25,16 @@ from rcp_gateway.wire.codec import Algorithm, ControlMode, SteerState
 
 from .allocation import (AllocationConfig, BlendedAllocator, BlendingConfig, ControlAllocator,
                          effectiveness)
-from .interface import (PASSIVE_COMMAND, ZERO_TORQUE, EscCommand, EscInputs, passive_command,
-                        screen_inputs)
+from .interface import (PASSIVE_COMMAND, ZERO_TORQUE, EscCommand, EscInputs, command,
+                        passive_command, screen_inputs)
 from .reference import (G, ForceReference, ReferenceConfig, ReferenceModel, SideslipEstimator,
                         SpeedEstimator)
 from .vehicle import ControllerVehicleParams
 
 DEG = math.pi / 180.0
+_PASSIVE, _PRESSURE_CONTROL = ControlMode.PASSIVE, ControlMode.PRESSURE_CONTROL
+_NEUTRAL, _UNDERSTEER = SteerState.NEUTRAL, SteerState.UNDERSTEER
+_tuple_new = tuple.__new__       # what Law(...) does, without its Python-level __new__
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,8 @@ class _EscBase:
         # built at the first step, whose dt is the sample time its actuator models run at.
         self.blending_config = blending_config or BlendingConfig()
         self.blender: BlendedAllocator | None = None
+        a, b = vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle   # yaw_response_time's denominator
+        self._yaw_den = a * a * vehicle.cornering_stiffness_front + b * b * vehicle.cornering_stiffness_rear
         rcfg = ReferenceConfig(friction=self.gains.friction)
         self._speed = SpeedEstimator(rcfg)
         self._ref = ReferenceModel(vehicle, rcfg)
@@ -288,12 +293,22 @@ class _EscBase:
             return passive_command(fault)
         g, v = self.gains, self.vehicle
         vx = self._speed.update(inputs.wheel_speed, dt)
-        delta = inputs.steering_wheel_angle / v.steering_ratio
+        steering = inputs.steering_wheel_angle
+        delta = steering / v.steering_ratio
         ref = self._ref.update(delta, vx, dt)
         law = self._law(inputs, usable, delta, vx, ref, dt)
 
         speed_ok = vx >= g.min_speed
-        turn_in = self._turn_in(inputs.steering_wheel_angle, vx, dt)
+        # _turn_in(steering, vx, dt) written out (yaw_response_time's denominator kept)
+        if abs(steering) < g.straight_band:
+            self._straight += dt
+            if self._straight >= g.straight_hold - 1e-12:
+                self._since_turn_in = 0.0       # armed: the next steer out of the band is a turn-in
+            turn_in = False
+        else:
+            self._straight = 0.0
+            self._since_turn_in += dt
+            turn_in = self._since_turn_in < g.turn_in_guard * (v.yaw_inertia * vx / self._yaw_den)
         want = speed_ok and law.want and not turn_in
         if not self._active:
             self._confirm = self._confirm + dt if want else 0.0
@@ -372,10 +387,10 @@ class _EscBase:
         }
         diag.update(law.diagnostics)
         if not commanding and not self._active:
-            return EscCommand((0.0, 0.0, 0.0, 0.0), ControlMode.PASSIVE, False, SteerState.NEUTRAL,
-                              0.0, None, MappingProxyType(diag))
-        return EscCommand(pressure, ControlMode.PRESSURE_CONTROL, True, steer_state, demand, None,
-                          MappingProxyType(diag), motor)
+            return command((0.0, 0.0, 0.0, 0.0), _PASSIVE, False, _NEUTRAL, 0.0, None,
+                           MappingProxyType(diag))
+        return command(pressure, _PRESSURE_CONTROL, True, steer_state, demand, None,
+                       MappingProxyType(diag), motor)
 
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         raise NotImplementedError
@@ -409,18 +424,35 @@ def estimated_normal_loads(vehicle: ControllerVehicleParams, longitudinal_accel:
     the ratio of their static loads (ours: the calibration has no roll-stiffness split).
     A wheel never carries less than zero.
     """
-    v = vehicle
-    m, h, L = v.mass, v.cg_height, v.wheelbase
-    a, b = v.cg_to_front_axle, v.cg_to_rear_axle
-    front = m * G * b / L - m * longitudinal_accel * h / L
-    rear = m * G * a / L + m * longitudinal_accel * h / L
+    c = _load_constants
+    if c is None or c[0] is not vehicle:
+        c = _load_constants_of(vehicle)
+    _, m, h, L, static_front, static_rear, b_L, a_L, track_front, track_rear = c
+    mah_L = m * longitudinal_accel * h / L
+    front = static_front - mah_L
+    rear = static_rear + mah_L
     lat = m * lateral_accel * h                     # > 0 in a left turn: the right wheels gain
-    d_f = lat * (b / L) / v.track_front
-    d_r = lat * (a / L) / v.track_rear
+    d_f = lat * b_L / track_front
+    d_r = lat * a_L / track_rear
     fl, fr, rl, rr = 0.5 * front - d_f, 0.5 * front + d_f, 0.5 * rear - d_r, 0.5 * rear + d_r
     # max(x, 0.0) written out (the second only if greater, as builtin max)
     return (0.0 if 0.0 > fl else fl, 0.0 if 0.0 > fr else fr,
             0.0 if 0.0 > rl else rl, 0.0 if 0.0 > rr else rr)
+
+
+_load_constants: tuple | None = None
+
+
+def _load_constants_of(vehicle: ControllerVehicleParams) -> tuple:
+    """estimated_normal_loads()' terms of the vehicle alone (kept for the last vehicle, a frozen
+    one): the static axle loads m G b / L and m G a / L, b / L and a / L, the same expressions."""
+    global _load_constants
+    v = vehicle
+    m, h, L = v.mass, v.cg_height, v.wheelbase
+    a, b = v.cg_to_front_axle, v.cg_to_rear_axle
+    _load_constants = (v, m, h, L, m * G * b / L, m * G * a / L, b / L, a / L,
+                       v.track_front, v.track_rear)
+    return _load_constants
 
 
 class _YawRateChannel(_EscBase):
@@ -460,18 +492,34 @@ class _YawRateChannel(_EscBase):
         r = inputs.yaw_rate
         # Compare like with like: the gyro reports the body's yaw rate through its filter and
         # delay, so the reference passes the same lag (else every quick steer is an error).
-        self._r_ref_seen = (ref.yaw_rate_ref if self._r_ref_seen is None else
-                            _first_order(self._r_ref_seen, ref.yaw_rate_ref, dt, g.yaw_rate_sensor_lag))
-        r_ref = self._r_ref_seen
+        # (_first_order written out)
+        seen, target = self._r_ref_seen, ref.yaw_rate_ref
+        if seen is None:
+            r_ref = target
+        else:
+            tau = g.yaw_rate_sensor_lag
+            r_ref = seen + (dt / (tau + dt)) * (target - seen) if tau > 0 else target
+        self._r_ref_seen = r_ref
         e = r_ref - r
         beta = (self._beta.update(inputs.lateral_accel, r, vx, dt)
                 if "lateral_accel" in usable else 0.0)
-        tentative = self._classify(e, r, r_ref, g.error_base)
-        enter, exit_ = self._thresholds(vx, r_ref, tentative == SteerState.UNDERSTEER)
-        self._e_dz = _dz(e, exit_)
+        # _classify(e, r, r_ref, g.error_base) == UNDERSTEER: e != 0 and, the turn being r
+        # unless |r| <= error_base (then r_ref), turn != 0 and e * turn > 0; e * turn > 0 alone
+        # says the same (it is false for e == 0 or turn == 0, NaN and inf included)
+        turn = r if abs(r) > g.error_base else r_ref
+        # _thresholds(vx, r_ref, understeer) written out
+        knee = g.speed_knee / (0.1 if 0.1 > vx else vx)
+        enter = g.error_base * (knee if knee > 1.0 else 1.0) + g.error_ref_fraction * abs(r_ref)
+        if e * turn > 0:
+            enter *= g.understeer_factor
+        exit_ = g.exit_fraction * enter
+        # _dz(e, exit_) and _dz(beta, threshold) written out
+        e_dz = e - exit_ if e > exit_ else (e + exit_ if e < -exit_ else 0.0)
+        self._e_dz = e_dz
         # Sideslip beyond the threshold (off by default): beta < 0 in a sliding left turn (the
         # rear swings out), which needs a clockwise (negative) moment: same sign as beta.
-        m = self.kp * self._e_dz + g.sideslip_gain * _dz(beta, g.sideslip_threshold)
+        w = g.sideslip_threshold
+        m = self.kp * e_dz + g.sideslip_gain * (beta - w if beta > w else (beta + w if beta < -w else 0.0))
         diag = {"yaw_rate_error": e, "yaw_rate_ref_seen": r_ref, "sideslip_estimate": beta,
                 "entry_threshold": enter, "exit_threshold": exit_,
                 "yaw_moment_yaw_rate": m, "integral": self._integral}
@@ -507,8 +555,8 @@ class YawRateEsc(_YawRateChannel):
         diag["normal_force_estimate_fr"] = f1
         diag["normal_force_estimate_rl"] = f2
         diag["normal_force_estimate_rr"] = f3
-        return Law(m + self._integral, want, quiet, 1.0, inputs.yaw_rate, self.gains.error_base,
-                   fz, fy, e, diag)
+        return _tuple_new(Law, (m + self._integral, want, quiet, 1.0, inputs.yaw_rate,
+                                self.gains.error_base, fz, fy, e, diag))
 
 
 class _Lagged:
@@ -638,7 +686,8 @@ class LateralForceEsc(_EscBase):
         g, v = self.gains, self.vehicle
         fm = self._forces
         front, rear = fm.update(inputs, usable, delta, dt)
-        f_req, r_req = quasi_static_share(v, vx, ref)
+        c = v.mass * vx * ref.yaw_rate_ref / v.wheelbase    # quasi_static_share(v, vx, ref)
+        f_req, r_req = c * v.cg_to_rear_axle, c * v.cg_to_front_axle
         fq, rq = self._required.update(f_req, r_req, dt)
         ef, er = fq - front, rq - rear
         # Entry: only what the intended motion's own transient does not explain (see docs).
@@ -646,14 +695,18 @@ class LateralForceEsc(_EscBase):
                                           else delta, vx, dt)
         fx_, rx_ = self._expected.update(f_exp, r_exp, dt)
         gf, gr = fx_ - front, rx_ - rear
-        band = fm.band
+        fg = fm.g
+        band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
         exit_band = g.force_exit_fraction * band
         # The front's turn: the sign of its force (the direction the tyres turn the car).
-        understeer = self._classify(gf, front, ref.yaw_rate_ref, band) == SteerState.UNDERSTEER
+        # (_classify(gf, front, r_ref, band) == UNDERSTEER: gf * turn > 0, see _yaw_channel)
+        understeer = gf * (front if abs(front) > band else ref.yaw_rate_ref) > 0
         enter = band * (g.understeer_factor if understeer else 1.0)
         a, b = v.cg_to_front_axle, v.cg_to_rear_axle
-        moment = g.force_gain * (g.front_force_weight * a * _dz(ef, exit_band)
-                                 - g.rear_force_weight * b * _dz(er, exit_band))
+        # (_dz(ef, exit_band) and _dz(er, exit_band) written out)
+        dz_f = ef - exit_band if ef > exit_band else (ef + exit_band if ef < -exit_band else 0.0)
+        dz_r = er - exit_band if er > exit_band else (er + exit_band if er < -exit_band else 0.0)
+        moment = g.force_gain * (g.front_force_weight * a * dz_f - g.rear_force_weight * b * dz_r)
         want_f = abs(gf) > enter
         if want_f and g.front_excess_at_bound and gf * front < 0.0:
             # The front delivers more than the stable car would. That is no instability while
@@ -667,7 +720,7 @@ class LateralForceEsc(_EscBase):
         want = want_f or abs(gr) > band
         quiet = (abs(ef) < exit_band and abs(er) < exit_band) or (
             g.exit_on_expected and abs(gf) < exit_band and abs(gr) < exit_band)
-        fz, fy = _hub_bounds(inputs, usable)
+        fz = inputs.normal_force if "normal_force" in usable else None   # _hub_bounds
         diag = {"front_force": front, "rear_force": rear,
                 "front_force_required": f_req, "rear_force_required": r_req,
                 "front_force_error": ef, "rear_force_error": er,
@@ -675,7 +728,8 @@ class LateralForceEsc(_EscBase):
                 "front_force_unexplained": gf, "rear_force_unexplained": gr,
                 "force_entry_threshold": enter, "force_exit_threshold": exit_band,
                 "yaw_moment_force": moment}
-        return Law(moment, want, quiet, 2.0, front, band, fz, fy, 0.0, diag)
+        return _tuple_new(Law, (moment, want, quiet, 2.0, front, band, fz, inputs.lateral_force,
+                                0.0, diag))
 
 
 class CombinedEsc(_YawRateChannel):
@@ -708,24 +762,34 @@ class CombinedEsc(_YawRateChannel):
         m_yaw, y_enter, y_quiet, e, diag = self._yaw_channel(inputs, usable, vx, ref, dt)
         fm = self._forces
         front, rear = fm.update(inputs, usable, delta, dt)
-        f_req, r_req = single_track_balance(v, vx, ref)
+        # single_track_balance(v, vx, ref) written out
+        m, iz, a, b, L = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle, v.wheelbase
+        r_ref, dr_ref = ref.yaw_rate_ref, ref.yaw_accel_ref
+        f_req = (m * b * vx * r_ref + iz * dr_ref) / L
+        r_req = (m * a * vx * r_ref - iz * dr_ref) / L
         fq, rq = self._required.update(f_req, r_req, dt)
         ef, er = fq - front, rq - rear
-        a, b = v.cg_to_front_axle, v.cg_to_rear_axle
-        band = fm.band
+        fg = fm.g
+        band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
         exit_band = g.force_exit_fraction * band
         # Missing front force is missing CCW moment a*ef; missing rear force is excess CCW
         # moment b*er. The brakes fill moment_gain of the net moment beyond the error band.
-        m_enter = a * _dz(ef, band) - b * _dz(er, band)
-        m_force = g.moment_gain * (a * _dz(ef, exit_band) - b * _dz(er, exit_band))
+        # (_dz written out)
+        m_enter = (a * (ef - band if ef > band else (ef + band if ef < -band else 0.0))
+                   - b * (er - band if er > band else (er + band if er < -band else 0.0)))
+        m_force = g.moment_gain * (
+            a * (ef - exit_band if ef > exit_band else (ef + exit_band if ef < -exit_band else 0.0))
+            - b * (er - exit_band if er > exit_band else (er + exit_band if er < -exit_band else 0.0)))
         f_enter = m_enter != 0.0
         f_quiet = abs(ef) < exit_band and abs(er) < exit_band
-        fz, fy = _hub_bounds(inputs, usable)
+        fz = inputs.normal_force if "normal_force" in usable else None   # _hub_bounds
+        fy = inputs.lateral_force
         diag.update({"front_force": front, "rear_force": rear,
                      "front_force_required": f_req, "rear_force_required": r_req,
                      "front_force_error": ef, "rear_force_error": er,
                      "tyre_yaw_moment": a * front - b * rear,
                      "required_yaw_moment": a * f_req - b * r_req, "force_deadband": band,
                      "yaw_moment_force": m_force, "yaw_moment_force_entry": m_enter})
-        return Law(m_yaw + m_force + self._integral, y_enter or f_enter, y_quiet and f_quiet,
-                   1.0 if y_enter else 2.0, inputs.yaw_rate, g.error_base, fz, fy, e, diag)
+        return _tuple_new(Law, (m_yaw + m_force + self._integral, y_enter or f_enter,
+                                y_quiet and f_quiet, 1.0 if y_enter else 2.0, inputs.yaw_rate,
+                                g.error_base, fz, fy, e, diag))

@@ -75,6 +75,33 @@ def passive_command(fault: str | None = None,
 
 PASSIVE_COMMAND = passive_command()
 
+# EscCommand is a frozen dataclass: its __init__ sets its 8 fields one by one through
+# object.__setattr__ (1.4 us, the controllers build one every step). command() fills the
+# instance's __dict__ in one go instead (0.6 us): the same immutable value (equal, printed
+# alike, the fields in the same order; tests/test_perf_ctrl.py), as runtime.snapshot does for
+# EscInputs. Only while the class has no __post_init__, no __slots__ and these fields (nothing
+# else its __init__ would do); otherwise its __init__.
+_COMMAND_FIELDS = ("target_pressure_bar", "control_mode", "active", "steer_state",
+                   "yaw_moment_demand", "fault", "diagnostics", "motor_torque")
+_PLAIN_COMMAND_INIT = (not hasattr(EscCommand, "__post_init__") and not hasattr(EscCommand, "__slots__")
+                       and tuple(f.name for f in fields(EscCommand)) == _COMMAND_FIELDS)
+_MOTOR_DEFAULT = fields(EscCommand)[-1].default     # the very tuple EscCommand(...) gives it
+_new = object.__new__
+
+
+def command(target_pressure_bar, control_mode, active, steer_state, yaw_moment_demand, fault,
+            diagnostics, motor_torque=_MOTOR_DEFAULT) -> EscCommand:
+    """EscCommand(...) with these fields, positional as the constructor takes them."""
+    if not _PLAIN_COMMAND_INIT:
+        return EscCommand(target_pressure_bar, control_mode, active, steer_state,
+                          yaw_moment_demand, fault, diagnostics, motor_torque)
+    c = _new(EscCommand)
+    c.__dict__.update({"target_pressure_bar": target_pressure_bar, "control_mode": control_mode,
+                       "active": active, "steer_state": steer_state,
+                       "yaw_moment_demand": yaw_moment_demand, "fault": fault,
+                       "diagnostics": diagnostics, "motor_torque": motor_torque})
+    return c
+
 # -- input validation -----------------------------------------------------------------------
 
 INPUT_FIELDS = tuple(f.name for f in fields(EscInputs) if f.name != "faults")
@@ -173,15 +200,29 @@ def screen_inputs(inputs: EscInputs, required: frozenset[str],
     optional: the controller's optional inputs; every other field is not looked at (None:
     every other field is optional).
     """
-    if not isinstance(dt, (int, float)) or not math.isfinite(dt) or not 0.0 < dt <= 0.1:
-        return "bad_dt", frozenset()
+    # (a float inside (0, 0.1] is finite: the full check only for anything else)
+    if dt.__class__ is not float or not 0.0 < dt <= 0.1:
+        if not isinstance(dt, (int, float)) or not math.isfinite(dt) or not 0.0 < dt <= 0.1:
+            return "bad_dt", frozenset()
     flagged: frozenset[str] | set[str] = _NONE_FLAGGED
     if inputs.faults:
         flagged = set()
         for fault in inputs.faults:
             flagged |= fields_concerned(fault)
+    try:
+        screen = _SCREENERS[required, optional]
+    except KeyError:
+        screen = _SCREENERS[required, optional] = _compile_screener(_make_plan(required, optional))
+    except TypeError:       # an unhashable pair (plain sets): the general loop, planned on each call
+        return _screen_planned(inputs, flagged, _make_plan(required, optional))
+    return screen(inputs, flagged)
+
+
+def _screen_planned(inputs, flagged, plan) -> tuple[str | None, frozenset[str]]:
+    """screen_inputs' checks of the fields in `plan` (the general loop; _compile_screener
+    writes the same checks out per plan)."""
     usable = []
-    for name, lo, hi, is_required in _screening_plan(required, optional):
+    for name, lo, hi, is_required in plan:
         value = getattr(inputs, name)
         if is_required:
             if name in flagged:
@@ -205,6 +246,7 @@ def screen_inputs(inputs: EscInputs, required: frozenset[str],
 
 _NONE_FLAGGED: frozenset[str] = frozenset()
 _PLANS: dict = {}
+_SCREENERS: dict = {}
 
 
 def _screening_plan(required, optional) -> tuple:
@@ -228,6 +270,66 @@ def _make_plan(required, optional) -> tuple:
 
 
 _SCREENED = tuple((name, *PHYSICAL_RANGE[name]) for name in INPUT_FIELDS)
+
+
+def _compile_screener(plan: tuple):
+    """_screen_planned(inputs, flagged, plan) for one plan, written out as straight-line code
+    (once per (required, optional) pair: a controller's sets are constants): the same checks
+    in the same order, the same names, the same results and errors (tests/test_perf_ctrl.py
+    holds it to the loop). _plainly_good's case for the value's type is written out, its other
+    case stays the call (a scalar field given a tuple, a wheel field given a float). The usable
+    set comes from a table of every subset of the optional fields, each built in the plan's
+    order as the loop builds it (equal, and iterated in the same order)."""
+    names = [name for name, _, _, _ in plan]
+    if len(set(names)) != len(names) or not all(n.isidentifier() for n in names):
+        return lambda inputs, flagged: _screen_planned(inputs, flagged, plan)
+    env = {"_bad_value": _bad_value, "_plainly_good": _plainly_good, "frozenset": frozenset}
+    optional = [name for name, _, _, req in plan if not req]
+    if len(optional) > 8:                # (no table of 2^n sets for so many: the loop)
+        return lambda inputs, flagged: _screen_planned(inputs, flagged, plan)
+    env["_USABLE"] = tuple(frozenset(n for j, n in enumerate(optional) if mask >> j & 1)
+                           for mask in range(1 << len(optional)))
+    code = ["def screen(inputs, flagged):", "    usable = 0"]
+    for i, (name, lo, hi, req) in enumerate(plan):
+        env[f"lo{i}"], env[f"hi{i}"] = lo, hi
+        if name in WHEEL_FIELDS:
+            good = [f"    if value.__class__ is tuple and len(value) == 4:",
+                    f"        a, b, c, d = value",
+                    f"        good = (a.__class__ is float and b.__class__ is float and c.__class__ is float",
+                    f"                and d.__class__ is float and lo{i} <= a <= hi{i} and lo{i} <= b <= hi{i}",
+                    f"                and lo{i} <= c <= hi{i} and lo{i} <= d <= hi{i})",
+                    f"    else:",
+                    f"        good = _plainly_good(value, lo{i}, hi{i})"]
+        else:
+            good = [f"    good = (lo{i} <= value <= hi{i} if value.__class__ is float else",
+                    f"            _plainly_good(value, lo{i}, hi{i}))"]
+        code.append(f"    value = inputs.{name}")
+        if req:
+            code += [f"    if {name!r} in flagged:",
+                     f"        return {'stale_' + name!r}, frozenset()",
+                     f"    if value is None:",
+                     f"        return {'missing_' + name!r}, frozenset()"]
+            code += good
+            code += [f"    if not good:",
+                     f"        bad = _bad_value({name!r}, value)",
+                     f"        if bad:",
+                     f"            return bad, frozenset()"]
+        else:
+            bit = 1 << optional.index(name)
+            code += [f"    if value is not None:"]
+            code += ["    " + line for line in good]
+            code += [f"        if good:",
+                     f"            if {name!r} not in flagged:",
+                     f"                usable |= {bit}",
+                     f"        else:",
+                     f"            bad = _bad_value({name!r}, value)",
+                     f"            if bad is not None and bad.startswith('invalid_') and {name!r} not in flagged:",
+                     f"                return bad, frozenset()",
+                     f"            if bad is None and {name!r} not in flagged:",
+                     f"                usable |= {bit}"]
+    code.append("    return None, _USABLE[usable]")
+    exec(compile("\n".join(code), f"<screen_inputs plan {names}>", "exec"), env)
+    return env["screen"]
 
 
 def _plainly_good(value, lo: float, hi: float) -> bool:

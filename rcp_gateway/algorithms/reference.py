@@ -86,8 +86,8 @@ class ReferenceModel:
         self._prev_ref: float | None = None
         self._init = False
         self._delta: float | None = None
-        self._at_speed: tuple | None = None   # (vx, cfg, vehicle, terms): see _speed_terms
-        self._at_step: tuple | None = None    # (matrices, {dt: coefficients}): see _step_terms
+        self._at_speed: tuple | None = None   # (vx, cfg, vehicle, terms...): see _speed_terms
+        self._consts: tuple | None = None     # (cfg, vehicle, constants...): see _constants
 
     def reset(self) -> None:
         self._vy = 0.0
@@ -124,25 +124,50 @@ class ReferenceModel:
         den = max(den, 0.1 * self.v.wheelbase)
         return vx * delta / den
 
+    def _constants(self) -> tuple:
+        """What _speed_terms() computes from the config and the vehicle alone (kept while
+        both are the same objects): the same expressions as the per-speed ones had, split
+        where they only combined constants (a left-to-right product or quotient of constants
+        first, then the speed: the same operations in the same order)."""
+        cfg, v = self.cfg, self.v
+        m, iz, a, b = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle
+        cf, cr = v.cornering_stiffness_front, v.cornering_stiffness_rear
+        L = v.wheelbase
+        mu_g = cfg.friction * G
+        return (cfg, v, L, 0.1 * L, v.understeer_gradient, self.model_understeer_gradient(),
+                cfg.yaw_limit_factor * mu_g,                  # r_limit's numerator
+                math.atan(cfg.sideslip_limit_factor * mu_g),  # beta_limit
+                cfg.min_speed, cfg.tyre_relaxation_length, cfg.limit_knee,
+                -(cf + cr), b * cr - a * cf, -(a * a * cf + b * b * cr),   # _matrices' numerators
+                m, iz, cf / m, a * cf / iz)
+
     def _speed_terms(self, vx: float) -> tuple:
         """What update() computes from the speed, the config and the vehicle alone: kept while
         these stay the same (the speed estimate moves in steps of the wheel speeds' resolution
         and holds for several cycles; the evaluation's reference runs at one speed). The same
-        expressions as before, evaluated once instead of every cycle: bit for bit the same."""
-        cfg, v = self.cfg, self.v
-        L = v.wheelbase
-        mu_g = cfg.friction * G
-        vxc = max(vx, cfg.min_speed)
-        r_limit = cfg.yaw_limit_factor * mu_g / vxc
-        beta_limit = math.atan(cfg.sideslip_limit_factor * mu_g)
-        # steady_state()'s denominator
-        ss_den = max(L + v.understeer_gradient * vx * vx, 0.1 * L)
-        tyre_tau = cfg.tyre_relaxation_length / vxc      # the tyre lag's time constant, length / vx
-        if vx < cfg.min_speed:
-            return r_limit, beta_limit, ss_den, tyre_tau, None, None
-        k_model = self.model_understeer_gradient()
-        scale = (L + k_model * vx * vx) / max(L + v.understeer_gradient * vx * vx, 0.1 * L)
-        return r_limit, beta_limit, ss_den, tyre_tau, self._matrices(vx), scale
+        expressions as before, evaluated once instead of every cycle: bit for bit the same.
+        (vx, cfg, vehicle, r_limit, beta_limit, ss_den, tyre_tau, scale, matrices, {dt: step
+        coefficients}, soft limit's knee k and width w, min_speed, wheelbase)."""
+        c = self._consts
+        if c is None or c[0] is not self.cfg or c[1] is not self.v:
+            c = self._consts = self._constants()
+        (cfg, v, L, L01, k_us, k_model, r_num, beta_limit, min_speed, length, knee,
+         n11, n12, n22, m, iz, b1, b2) = c
+        vxc = min_speed if min_speed > vx else vx        # max(vx, cfg.min_speed)
+        r_limit = r_num / vxc
+        t = L + k_us * vx * vx
+        ss_den = L01 if L01 > t else t                   # steady_state()'s denominator, max(t, 0.1 L)
+        tyre_tau = length / vxc          # the tyre lag's time constant, length / vx
+        k = knee * r_limit               # _soft_limit's knee and width for this limit
+        w = r_limit - k
+        if vx < min_speed:
+            return (vx, cfg, v, r_limit, beta_limit, ss_den, tyre_tau, None, None, None, k, w,
+                    min_speed, L)
+        scale = (L + k_model * vx * vx) / ss_den
+        mvx, izvx = m * vx, iz * vx
+        matrices = (n11 / mvx, n12 / mvx - vx, n12 / izvx, n22 / izvx, b1, b2)   # _matrices(vx)
+        return (vx, cfg, v, r_limit, beta_limit, ss_den, tyre_tau, scale, matrices, {}, k, w,
+                min_speed, L)
 
     def _step_terms(self, matrices: tuple, dt: float) -> tuple:
         """The trapezoidal step's coefficients for these matrices and dt (kept like the speed
@@ -155,23 +180,23 @@ class ReferenceModel:
                 m11, m12, m21, m22, det)
 
     def update(self, delta: float, vx: float, dt: float) -> ReferenceState:
-        cfg = self.cfg
-        L = self.v.wheelbase
         # (vx != kept vx is also true for NaN: then nothing is kept. A signed zero cannot
         # matter: the terms of vx = +-0 are the same, and vx * delta is computed here.)
         at = self._at_speed
-        if at is None or vx != at[0] or cfg is not at[1] or self.v is not at[2]:
-            at = self._at_speed = (vx, cfg, self.v, self._speed_terms(vx))
-        r_limit, beta_limit, ss_den, tyre_tau, matrices, scale = at[3]
+        if at is None or vx != at[0] or self.cfg is not at[1] or self.v is not at[2]:
+            at = self._at_speed = self._speed_terms(vx)
+        (_, _, _, r_limit, beta_limit, ss_den, tyre_tau, scale, matrices, steps, k, w,
+         min_speed, L) = at
         r_ss = vx * delta / ss_den            # steady_state(delta, vx)
         # The steering as the tyres answer it: a first-order lag of length/vx (the single-track
         # model has no tyre dynamics, the car has).
-        if self._delta is None:
-            self._delta = delta
+        d = self._delta
+        if d is None:
+            d = delta
         else:
-            self._delta += dt / (tyre_tau + dt) * (delta - self._delta)
-        delta = self._delta
-        if vx < cfg.min_speed:
+            d = d + dt / (tyre_tau + dt) * (delta - d)
+        self._delta = delta = d
+        if vx < min_speed:
             # Standstill/creep: kinematic steering, no dynamics worth modelling.
             self._vy, self._r = 0.0, vx * delta / L
             r_lin = r_ss
@@ -181,31 +206,35 @@ class ReferenceModel:
                 # Start in steady state for the current input: no start-up transient.
                 a11, a12, a21, a22, b1, b2 = matrices
                 det = a11 * a22 - a12 * a21
-                self._vy = -(a22 * b1 - a12 * b2) * delta / det
-                self._r = -(-a21 * b1 + a11 * b2) * delta / det
+                vy = self._vy = -(a22 * b1 - a12 * b2) * delta / det
+                r = self._r = -(-a21 * b1 + a11 * b2) * delta / det
             else:
                 # (I - hA) x+ = (I + hA) x + dt B u, h = dt / 2; the coefficients kept per dt
                 # for the same matrices (dt > 0 only: -0.0 and 0.0 are one key, NaN none)
-                st = self._at_step
-                if st is None or st[0] is not matrices:
-                    st = self._at_step = (matrices, {})
-                terms = st[1].get(dt) if dt > 0.0 else None
+                terms = steps.get(dt) if dt > 0.0 else None
                 if terms is None:
                     terms = self._step_terms(matrices, dt)
-                    if dt > 0.0 and len(st[1]) < 64:
-                        st[1][dt] = terms
+                    if dt > 0.0 and len(steps) < 64:
+                        steps[dt] = terms
                 c11, c12, d1, c21, c22, d2, m11, m12, m21, m22, det = terms
-                r1 = c11 * self._vy + c12 * self._r + d1 * delta
-                r2 = c21 * self._vy + c22 * self._r + d2 * delta
-                self._vy = (m22 * r1 - m12 * r2) / det
-                self._r = (-m21 * r1 + m11 * r2) / det
-            r_lin = self._r * scale
-            beta_lin = math.atan2(self._vy * scale, vx)
+                vy, r = self._vy, self._r
+                r1 = c11 * vy + c12 * r + d1 * delta
+                r2 = c21 * vy + c22 * r + d2 * delta
+                vy = self._vy = (m22 * r1 - m12 * r2) / det
+                r = self._r = (-m21 * r1 + m11 * r2) / det
+            r_lin = r * scale
+            beta_lin = math.atan2(vy * scale, vx)
         self._init = True
-        r_ref = _soft_limit(r_lin, r_limit, cfg.limit_knee)
-        dr = 0.0 if self._prev_ref is None or dt <= 0 else (r_ref - self._prev_ref) / dt
+        # _soft_limit(r_lin, r_limit, cfg.limit_knee) written out, its k and w kept per speed
+        ax = abs(r_lin)
+        r_ref = r_lin if ax <= k else math.copysign(k + w * math.tanh((ax - k) / w), r_lin)
+        prev = self._prev_ref
+        dr = 0.0 if prev is None or dt <= 0 else (r_ref - prev) / dt
         self._prev_ref = r_ref
-        return ReferenceState(r_ref, dr, r_lin, r_limit, beta_lin, beta_limit, r_ss)
+        return _tuple_new(ReferenceState, (r_ref, dr, r_lin, r_limit, beta_lin, beta_limit, r_ss))
+
+
+_tuple_new = tuple.__new__       # what ReferenceState(...) does, without its Python-level __new__
 
 
 class ForceReference:
