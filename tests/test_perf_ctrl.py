@@ -25,7 +25,8 @@ from rcp_gateway.algorithms import ControllerVehicleParams, make_controller
 from rcp_gateway.algorithms import controllers as C
 from rcp_gateway.algorithms import interface as I
 from rcp_gateway.algorithms.interface import EscCommand, EscInputs
-from rcp_gateway.algorithms.reference import G, ReferenceConfig, ReferenceModel, ReferenceState
+from rcp_gateway.algorithms.reference import (G, ForceReference, ReferenceConfig, ReferenceModel,
+                                              ReferenceState)
 from rcp_gateway.wire.codec import ControlMode, SteerState
 
 
@@ -158,6 +159,64 @@ def test_reference_model_non_finite_speed_is_the_plain_model(vehicle):
         assert (a == b) if a[0] == "raises" else same(a, b)
         assert same((fast._vy, fast._r, fast._delta, fast._prev_ref),
                     (plain._vy, plain._r, plain._delta, plain._prev_ref))
+
+
+class PlainForceReference(ForceReference):
+    """ForceReference.update as it read before its constants were kept apart from the speed."""
+
+    def update(self, delta, vx, dt):
+        v = self.v
+        if vx < 5.0:
+            self.reset()
+            return 0.0, 0.0
+        m, iz, a, b = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle
+        L = v.wheelbase
+        scale = 1.0
+        if self.steer_scale:
+            k_model = m / L * (b / v.cornering_stiffness_front - a / v.cornering_stiffness_rear)
+            scale = (L + k_model * vx * vx) / max(L + v.understeer_gradient * vx * vx, 0.1 * L)
+        mu_g_m = self.cfg.friction * G * m
+        ff_max = self.front_limit * mu_g_m * b / L
+        fr_max = self.rear_limit * mu_g_m * a / L
+        af = delta * scale - (self._vy + a * self._r) / vx
+        ar = -(self._vy - b * self._r) / vx
+        if self._af is None:
+            self._af, self._ar = af, ar
+        self._af = self._relax(self._af, af, vx, dt, self.front_relaxation)
+        self._ar = self._relax(self._ar, ar, vx, dt, self.rear_relaxation)
+        ff = ff_max * math.tanh(v.cornering_stiffness_front * self._af / ff_max)
+        fr = (v.cornering_stiffness_rear * self._ar if math.isinf(fr_max) else
+              fr_max * math.tanh(v.cornering_stiffness_rear * self._ar / fr_max))
+        self._vy += dt * ((ff + fr) / m - vx * self._r)
+        self._r += dt * (a * ff - b * fr) / iz
+        self.front, self.rear = ff, fr
+        return ff, fr
+
+
+@pytest.mark.parametrize("limits", [(0.85, math.inf, 0.358, 0.549, True), (0.85, 0.95, 0.0, 0.0, True),
+                                    (0.7, 0.9, 0.5, 0.0, False)])
+def test_force_reference_is_the_plain_model_bit_for_bit(vehicle, limits):
+    rnd = random.Random(repr(limits))
+    cfg = ReferenceConfig()
+    fast, plain = ForceReference(vehicle, cfg, *limits), PlainForceReference(vehicle, cfg, *limits)
+    speeds = [rnd.uniform(3.0, 40.0) for _ in range(15)] + [5.0, 4.999, 22.2]
+    vx = 22.2
+    for i in range(3000):
+        if rnd.random() < 0.4:
+            vx = rnd.choice(speeds) if rnd.random() < 0.7 else rnd.uniform(3.0, 40.0)
+        dt = rnd.choice([0.005, 0.0049, 0.001]) if rnd.random() < 0.2 else 0.005
+        delta = rnd.choice([0.0, -0.0, rnd.uniform(-0.3, 0.3), rnd.gauss(0.0, 0.05)])
+        if i % 800 == 799:              # a new config, new limits (calibration writes)
+            cfg = dataclasses.replace(cfg, friction=rnd.choice([0.3, 1.0]))
+            fast.cfg = plain.cfg = cfg
+            fast.front_limit = plain.front_limit = rnd.choice([0.6, 0.85])
+            fast.steer_scale = plain.steer_scale = not fast.steer_scale
+        if i == 1500:
+            other = dataclasses.replace(vehicle, understeer_gradient=1.5 * vehicle.understeer_gradient)
+            fast.v = plain.v = other
+        a, b = fast.update(delta, vx, dt), plain.update(delta, vx, dt)
+        assert same(a, b), (i, a, b)
+        assert same((fast._vy, fast._r, fast._af, fast._ar), (plain._vy, plain._r, plain._af, plain._ar))
 
 
 # -- screen_inputs ----------------------------------------------------------------------------

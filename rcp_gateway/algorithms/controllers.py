@@ -173,6 +173,7 @@ class _EscBase:
         # built at the first step, whose dt is the sample time its actuator models run at.
         self.blending_config = blending_config or BlendingConfig()
         self.blender: BlendedAllocator | None = None
+        self._release_plan: tuple | None = None    # (blender.actuators, wheel of each or None)
         a, b = vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle   # yaw_response_time's denominator
         self._yaw_den = a * a * vehicle.cornering_stiffness_front + b * b * vehicle.cornering_stiffness_rear
         rcfg = ReferenceConfig(friction=self.gains.friction)
@@ -367,9 +368,14 @@ class _EscBase:
         if blender is not None and not self._active:
             # no intervention: the machines go to zero torque at once (their own rate limit
             # ramps them), the brakes release; the allocator's model follows what was sent
+            # (each brake's wheel decided once per set of actuators: None for a machine)
+            plan = self._release_plan
+            if plan is None or plan[0] is not blender.actuators:
+                plan = self._release_plan = (blender.actuators, tuple(
+                    m.wheel if m.kind == "brake" else None for m in blender.actuators))
+            tpb = v.torque_per_bar
             self._blend_state = blender.advance(self._blend_state, [
-                pressure[m.wheel] * v.torque_per_bar[m.wheel] if m.kind == "brake" else 0.0
-                for m in blender.actuators])
+                pressure[w] * tpb[w] if w is not None else 0.0 for w in plan[1]])
         self._motor = motor
         p0, p1, p2, p3 = pressure
         m0, m1, m2, m3 = motor

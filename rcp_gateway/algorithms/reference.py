@@ -262,6 +262,7 @@ class ForceReference:
         self.front_relaxation, self.rear_relaxation = front_relaxation, rear_relaxation
         self.steer_scale = steer_scale
         self._kept: tuple | None = None        # (key, terms): see _terms
+        self._consts: tuple | None = None      # (cfg, vehicle, limits, constants): see _terms
         self.reset()
 
     def reset(self) -> None:
@@ -281,17 +282,31 @@ class ForceReference:
 
     def _terms(self, vx: float) -> tuple:
         """What update() computes from the speed, the config, the vehicle and the limits alone
-        (the same expressions; kept while those stay the same, as ReferenceModel's)."""
+        (the same expressions; kept while those stay the same, as ReferenceModel's). All but
+        the steering scale are of the config, the vehicle and the limits alone: those are kept
+        while they are the same objects (_constants), the scale is computed for this speed."""
+        v, cfg = self.v, self.cfg
+        c = self._consts
+        if (c is None or c[0] is not cfg or c[1] is not v or c[2] is not self.front_limit
+                or c[3] is not self.rear_limit or c[4] is not self.steer_scale):
+            c = self._consts = self._constants()
+        _, _, _, _, steer_scale, L, L01, k_us, k_model, ff_max, fr_max, rear_linear = c
+        scale = 1.0
+        if steer_scale:
+            t = L + k_us * vx * vx
+            scale = (L + k_model * vx * vx) / (L01 if L01 > t else t)     # max(t, 0.1 L)
+        return scale, ff_max, fr_max, rear_linear
+
+    def _constants(self) -> tuple:
         v, cfg = self.v, self.cfg
         m, a, b, L = v.mass, v.cg_to_front_axle, v.cg_to_rear_axle, v.wheelbase
-        scale = 1.0
-        if self.steer_scale:
-            k_model = m / L * (b / v.cornering_stiffness_front - a / v.cornering_stiffness_rear)
-            scale = (L + k_model * vx * vx) / max(L + v.understeer_gradient * vx * vx, 0.1 * L)
+        k_model = (m / L * (b / v.cornering_stiffness_front - a / v.cornering_stiffness_rear)
+                   if self.steer_scale else None)
         mu_g_m = cfg.friction * G * m
         ff_max = self.front_limit * mu_g_m * b / L
         fr_max = self.rear_limit * mu_g_m * a / L
-        return scale, ff_max, fr_max, math.isinf(fr_max)
+        return (cfg, v, self.front_limit, self.rear_limit, self.steer_scale, L, 0.1 * L,
+                v.understeer_gradient, k_model, ff_max, fr_max, math.isinf(fr_max))
 
     def update(self, delta: float, vx: float, dt: float) -> tuple[float, float]:
         """(front, rear) axle force, N, vehicle frame, for the road-wheel angle `delta` (already
@@ -306,28 +321,33 @@ class ForceReference:
         if kept is None or kept[0] != key:
             kept = self._kept = (key, self._terms(vx))
         scale, ff_max, fr_max, rear_linear = kept[1]
-        af = delta * scale - (self._vy + a * self._r) / vx
-        ar = -(self._vy - b * self._r) / vx
-        if self._af is None:
-            self._af, self._ar = af, ar
+        vy, r = self._vy, self._r
+        af = delta * scale - (vy + a * r) / vx
+        ar = -(vy - b * r) / vx
+        af0 = self._af
+        if af0 is None:
+            af0, ar0 = af, ar
+        else:
+            ar0 = self._ar
         # _relax written out (a call each costs more than its arithmetic)
         length = self.front_relaxation
         if length <= 0.0:
-            self._af = af
+            af0 = af
         else:
             k = vx * dt / length
-            self._af = (self._af + k * af) / (1.0 + k)
+            af0 = (af0 + k * af) / (1.0 + k)
         length = self.rear_relaxation
         if length <= 0.0:
-            self._ar = ar
+            ar0 = ar
         else:
             k = vx * dt / length
-            self._ar = (self._ar + k * ar) / (1.0 + k)
-        ff = ff_max * math.tanh(v.cornering_stiffness_front * self._af / ff_max)
-        fr = (v.cornering_stiffness_rear * self._ar if rear_linear else
-              fr_max * math.tanh(v.cornering_stiffness_rear * self._ar / fr_max))
-        self._vy += dt * ((ff + fr) / m - vx * self._r)
-        self._r += dt * (a * ff - b * fr) / iz
+            ar0 = (ar0 + k * ar) / (1.0 + k)
+        self._af, self._ar = af0, ar0
+        ff = ff_max * math.tanh(v.cornering_stiffness_front * af0 / ff_max)
+        fr = (v.cornering_stiffness_rear * ar0 if rear_linear else
+              fr_max * math.tanh(v.cornering_stiffness_rear * ar0 / fr_max))
+        self._vy = vy + dt * ((ff + fr) / m - vx * r)
+        self._r = r + dt * (a * ff - b * fr) / iz
         self.front, self.rear = ff, fr
         return ff, fr
 
