@@ -7,7 +7,10 @@ Each subprocess times, in CPU time (`time.process_time`, less sensitive to other
 wall clock; the best of --reps runs) and per frame of the log: the bare python-can LogReader + cantools decode (the
 bench's baseline), our read_log alone, compare with algorithm "none", and compare with both
 ESCs. Prints every run, then per figure the median old -> new and the new / old ratio, and
-the ratio to the bare baseline of the same run (bench_compare's figure)."""
+the ratio to the bare baseline of the same run (bench_compare's figure). The compare results
+themselves (LogComparison.to_dict() without its timing fields wall_s and frames_per_s, of
+"none" and of both ESCs) are hashed in every run: old and new must give the same (printed
+as "compare JSON: IDENTICAL", else DIFFERENT and the exit status 1)."""
 from __future__ import annotations
 
 import argparse
@@ -19,7 +22,7 @@ import sys
 import tempfile
 
 RUN = r'''
-import json, sys, time
+import hashlib, json, sys, time
 tree, path, one, reps = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 sys.path.insert(0, tree)
 import can, cantools
@@ -42,6 +45,10 @@ def bare():
 def reading():
     for msg in read_log(path):
         pass
+def digest(r):
+    d = r.to_dict()
+    d.pop("wall_s"); d.pop("frames_per_s")
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=repr).encode()).hexdigest()[:16]
 out = {}
 for name, f in (("bare", bare), ("read_log", reading),
                 ("none", lambda: compare_log(path, ("none",), vehicle=vehicle)),
@@ -53,6 +60,8 @@ for name, f in (("bare", bare), ("read_log", reading),
         dt = time.process_time() - c0
         best = dt if best is None else min(best, dt)
     out[name] = best
+    if name in ("none", "both"):
+        out["json_" + name] = digest(r)
     if name == "both":
         out["frames"] = r.frames
 print(json.dumps(out))
@@ -97,8 +106,13 @@ def main() -> int:
         o = statistics.median(r["bare"] / r[f] for r in runs["old"])
         n = statistics.median(r["bare"] / r[f] for r in runs["new"])
         print(f"  ratio to bare, {f}: {o:.3f} -> {n:.3f}")
+    same = all(r["json_" + f] == runs["old"][0]["json_" + f] for f in ("none", "both")
+               for r in runs["old"] + runs["new"])
+    print("compare JSON (none, both; timing fields left out): " + ("IDENTICAL" if same else "DIFFERENT")
+          + f" (old {runs['old'][0]['json_none']} {runs['old'][0]['json_both']}, new "
+          + f"{runs['new'][0]['json_none']} {runs['new'][0]['json_both']})")
     print(f"load average now {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    return 0
+    return 0 if same else 1
 
 
 if __name__ == "__main__":

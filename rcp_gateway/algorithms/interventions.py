@@ -91,9 +91,17 @@ class InterventionCounter:
             self.activations += 1
         self._engaged = bool(engaged)
         threshold = self.threshold_bar
-        above = [p > threshold for p in target_pressure_bar]
         building = self._building
-        if any(above) or any(building):
+        if target_pressure_bar.__class__ is tuple and len(target_pressure_bar) == 4:
+            # (the commands' 4-tuple: any(above) from the same four comparisons, all made, no list)
+            p0, p1, p2, p3 = target_pressure_bar
+            a0, a1, a2, a3 = p0 > threshold, p1 > threshold, p2 > threshold, p3 > threshold
+            any_above = bool(a0 or a1 or a2 or a3)
+            if not any_above and self._open is None and not any(building):
+                return None          # idle: nothing above, nothing building, no episode open
+        else:
+            any_above = any([p > threshold for p in target_pressure_bar])
+        if any_above or any(building):
             # (with no wheel above the threshold and none building up, this loop changes nothing:
             # skipped in the idle cycles, most of them)
             release = threshold - self.cycle_hysteresis_bar
@@ -105,7 +113,7 @@ class InterventionCounter:
                     building[i] = False
         done = None
         ep = self._open
-        if any(above):
+        if any_above:
             if ep is not None and ep.end is not None and t - ep.end >= self.merge_gap:
                 done = self._close()
                 ep = None

@@ -41,6 +41,7 @@ logged response (under whatever controlled it live), not the offline algorithms.
 from __future__ import annotations
 
 import math
+import operator
 import sys
 import time
 from array import array
@@ -119,6 +120,40 @@ def effective_times(messages: Iterable[can.Message]) -> Iterator[tuple[can.Messa
         yield cur, t
         prev = t
         cur = nxt
+
+
+def counted_times(messages: Iterable[can.Message], channel: str | None, other: Counter, frames_by_id: Counter,
+                  outputs: Counter, output_ids) -> Iterator[tuple[can.Message, float]]:
+    """effective_times() of the messages on `channel` (None: all), counting as they pass: the
+    frames of another channel by channel (`other`, not passed on), every frame by ID
+    (`frames_by_id`), the data frames with the gateway's own IDs (`outputs`, only those of
+    `output_ids`, the ones reported). One generator with one frame of look-ahead, where the
+    count and effective_times were two (tests/test_perf_runtime.py: the same pairs, the same
+    counts): the time rules are effective_times', the same comparisons in the same order."""
+    prev = cur = None
+    for msg in messages:
+        if channel is not None and str(msg.channel) != channel:
+            other[str(msg.channel)] += 1      # another tool's frames in a multi-channel log
+            continue
+        fid = msg.arbitration_id
+        frames_by_id[fid] += 1
+        if fid in output_ids and not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
+            outputs[fid] += 1    # (a remote 0x3A0 is no command: was counted as one)
+        if cur is not None:
+            t = cur.timestamp
+            if prev is not None:
+                if t < prev:
+                    t = prev
+                elif t - prev > MAX_GAP_S and msg.timestamp < t - MAX_GAP_S:
+                    t = prev                       # a lone outlier, not a gap
+            yield cur, t
+            prev = t
+        cur = msg
+    if cur is not None:
+        t = cur.timestamp
+        if prev is not None and t < prev:
+            t = prev
+        yield cur, t
 
 
 class LogClock:
@@ -208,7 +243,9 @@ class LogClock:
         # read ahead one period, so that finished() knows whether another cycle is due
         self._started = True
         self._fill(t + self.period + TIME_TOLERANCE_S)
-        ahead, push = self._ahead, self.bus.push
+        ahead = self._ahead
+        # (LogBus.push is its queue's append: called directly, a method call less per frame)
+        push = self.bus._queue.append if type(self.bus).push is LogBus.push else self.bus.push
         due = t + TIME_TOLERANCE_S
         if ahead and ahead[0][1] <= due:
             while ahead and ahead[0][1] <= due:
@@ -450,17 +487,7 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
             yield msg
 
     outputs: Counter = Counter()        # data frames with the gateway's own IDs
-
-    def counted(messages):
-        # on_channel's filter written in (one generator less per frame)
-        for msg in messages:
-            if channel is not None and str(msg.channel) != channel:
-                other[str(msg.channel)] += 1      # another tool's frames in a multi-channel log
-                continue
-            frames_by_id[msg.arbitration_id] += 1
-            if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
-                outputs[msg.arbitration_id] += 1    # (a remote 0x3A0 is no command: was counted as one)
-            yield msg
+    output_ids = source.output_ids      # (only those are reported: only those are counted)
 
     # the log's 0x3A0/0x3B0 are our gateway's only if they behave like ours (wire.own_frames)
     verdicts = {i: v for i, v in judge_gateway_frames(on_channel(read_log(log.path)), codec).items()
@@ -468,14 +495,18 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     ours = {i for i, v in verdicts.items() if v.ours}
     status_id = codec.frame_id(STATUS_FRAME)
     bus = LogBus()
-    clock = LogClock(effective_times(counted(log)), bus, config.period,
+    clock = LogClock(counted_times(log, channel, other, frames_by_id, outputs, output_ids), bus, config.period,
                      status_id if status_id in ours else None)
     gateway = Gateway(bus, codec, config, clock, vehicle=vehicle, source=decoder)
 
-    eval_cols = {k: array("d") for k in _EVAL_SIGNALS}
     eval_t = array("d")
+    eval_rows = array("d")        # per cycle the _EVAL_SIGNALS' latest values in their order, NaN if none yet
     eval_state = {"on": True}
-    samplers = [(eval_cols[k].append, sig) for k, sig in _EVAL_SIGNALS.items()]   # per cycle: no lookups
+    # every sampled signal NaN until its first frame (what latest.get(sig, nan) gave): then one
+    # itemgetter call samples them all per cycle, one extend stores them
+    for sig in _EVAL_SIGNALS.values():
+        latest.setdefault(sig, math.nan)
+    sample = operator.itemgetter(*_EVAL_SIGNALS.values())
     wall0 = time.perf_counter()
     last_report = [wall0]
 
@@ -485,13 +516,10 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
             if clock.first_t is not None and now - clock.first_t > EVALUATION_MAX_S:
                 eval_state["on"] = False
                 del eval_t[:]
-                for col in eval_cols.values():
-                    del col[:]
+                del eval_rows[:]
             else:
                 eval_t.append(now)
-                get = latest.get
-                for append, sig in samplers:
-                    append(get(sig, math.nan))
+                eval_rows.extend(sample(latest))
         if progress is not None:
             w = time.perf_counter()
             if w - last_report[0] >= 0.5:
@@ -536,9 +564,16 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     out.source_report = source.report()
     out.source_channel = channel
     out.other_channel_frames = dict(sorted(other.items()))
-    out.evaluation = _evaluate(eval_t, eval_cols) if eval_state["on"] else {
+    out.evaluation = _evaluate(eval_t, _columns(eval_rows, tuple(_EVAL_SIGNALS))) if eval_state["on"] else {
         "sine_with_dwell": False, "reason": f"log longer than {EVALUATION_MAX_S:.0f} s: not one maneuver"}
     return out
+
+
+def _columns(rows: array, keys: tuple[str, ...]) -> dict[str, array]:
+    """The per-cycle rows (len(keys) values each, in keys' order) as one array per key."""
+    import numpy as np
+    flat = np.frombuffer(rows, dtype=float).reshape(-1, len(keys)) if len(rows) else np.zeros((0, len(keys)))
+    return {k: array("d", np.ascontiguousarray(flat[:, j]).tobytes()) for j, k in enumerate(keys)}
 
 
 def _evaluate(t: array, cols: dict[str, array]) -> dict:

@@ -27,7 +27,7 @@ from rcp_gateway.algorithms import make_controller
 from rcp_gateway.algorithms.registry import check_algorithm
 from rcp_gateway.algorithms.interface import (IMPLAUSIBLE_BIT, INCONSISTENT_BIT, INPUT_FAULTS, EscCommand, EscController,
                                              fields_concerned, passive_command)
-from rcp_gateway.algorithms.interventions import InterventionCounter, engaged_of
+from rcp_gateway.algorithms.interventions import InterventionCounter
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
 from rcp_gateway.inputs.sources import InputSource, NativeSource
 from rcp_gateway.runtime.bushealth import BUS_OFF, ERROR_PASSIVE, BusHealth
@@ -229,12 +229,15 @@ class Gateway:
         elif bus_fault:        # error passive / bus off: what we send may not reach the HCU
             command = passive_command(bus_fault)
 
+        interventions, fault_cycles = self.interventions, self.fault_cycles
         for ctrl, cmd in zip((self.controller, *self.shadows), (command, *shadow_commands)):
-            self.interventions[ctrl.name].update(now, cmd.target_pressure_bar,
-                                                 trigger=cmd.diagnostics.get("trigger", 0.0),
-                                                 engaged=engaged_of(cmd))
+            # (engaged_of(cmd) written in; the arguments by position: the same call)
+            diag = cmd.diagnostics
+            trigger, engaged = diag.get("trigger", 0.0), diag.get("intervention")
+            interventions[ctrl.name].update(now, cmd.target_pressure_bar, trigger,
+                                            None if engaged is None else engaged > 0.5)
             if cmd.fault:
-                self.fault_cycles[ctrl.name][cmd.fault] += 1
+                fault_cycles[ctrl.name][cmd.fault] += 1
         self.last_command = command
         self.counters.cycles += 1
         if command.control_mode == ControlMode.PASSIVE:
@@ -314,7 +317,8 @@ class Gateway:
         return t if t <= now else now
 
     def _step_safely(self, controller: EscController, inputs, dt: float) -> EscCommand:
-        stale = {f for f in inputs.faults if fields_concerned(f) & controller.required_inputs}
+        faults = inputs.faults
+        stale = {f for f in faults if fields_concerned(f) & controller.required_inputs} if faults else None
         try:
             command = controller.step(inputs, dt)
         except Exception as err:  # a controller bug must not take the loop down

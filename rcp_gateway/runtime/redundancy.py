@@ -159,7 +159,56 @@ def vote(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, 
     """(voted yaw rate, culprit or None, worst distance): the median of the estimates there
     are, the one estimate that is off while the others agree, and the largest distance of an
     estimate from the median of the others in units of its tolerance (> 1: off). Fewer than
-    three estimates: no vote."""
+    three estimates: no vote.
+
+    Four estimates, none NaN (nearly every judged cycle): `_vote4`, the same operations on the
+    same numbers as `_vote_general`, without the lists, slices and sorts of each 'others';
+    anything else: `_vote_general` (tests/test_perf_runtime.py compares the two)."""
+    if len(est) == 4:
+        (k0, v0), (k1, v1), (k2, v2), (k3, v3) = est.items()
+        if v0 == v0 and v1 == v1 and v2 == v2 and v3 == v3:
+            return _vote4(p, vx, k0, v0, k1, v1, k2, v2, k3, v3)
+    return _vote_general(p, est, vx)
+
+
+def _sorted3(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """sorted((x, y, z)) of three non-NaN floats: the same stable order (a tie keeps the
+    order it came in, so of 0.0 and -0.0 the same one comes first), by the same `<`."""
+    if y < x:
+        x, y = y, x
+    if z < y:
+        if z < x:
+            return z, x, y
+        return x, z, y
+    return x, y, z
+
+
+def _vote4(p: RedundancyParams, vx: float, k0: str, v0: float, k1: str, v1: float,
+           k2: str, v2: float, k3: str, v3: float) -> tuple[float, str | None, float]:
+    """_vote_general for four estimates that are not NaN, written out (the others of each
+    estimate in their order, sorted as sorted() sorts them; the same arithmetic in the same
+    order; the culprit's spread test as there)."""
+    voted = _median([v0, v1, v2, v3])
+    tol = p.tolerance + p.relative_tolerance * abs(voted)
+    accel_extra = p.lateral_accel_tolerance / vx
+    extra = [accel_extra if k == "accel" else 0.0 for k in (k0, k1, k2, k3)]
+    worst = 0.0
+    culprit = None
+    found = 0
+    for i, v, lmh in ((0, v0, _sorted3(v1, v2, v3)), (1, v1, _sorted3(v0, v2, v3)),
+                      (2, v2, _sorted3(v0, v1, v3)), (3, v3, _sorted3(v0, v1, v2))):
+        lo, mid, hi = lmh
+        off = abs(v - mid) / (tol + extra[i])
+        if off > worst:
+            worst = off
+        if off > 1.0 and hi - lo <= tol + max(extra[:i] + extra[i + 1:]):
+            found += 1
+            culprit = (k0, k1, k2, k3)[i]
+    return voted, (culprit if found == 1 else None), worst
+
+
+def _vote_general(p: RedundancyParams, est: dict[str, float], vx: float) -> tuple[float, str | None, float]:
+    """vote() for any number of estimates, NaN ones left out (the plain formulation)."""
     # (lists, not dicts: this runs every cycle. The same operations on the same numbers in
     # the same order as the plain formulation, so bit for bit the same results.)
     have = [(k, v) for k, v in est.items() if v == v]
@@ -212,11 +261,11 @@ class RedundancyCheck:
         self._suspect: str | None = None
         self._suspect_time = 0.0
         self.latched: dict[str, float] = {}     # fault -> time named
-        self._held: dict[str, tuple] = {}       # estimate -> (sensor value, since, others' [index, min, max])
+        self._held: dict[str, list] = {}        # estimate -> [sensor value, since, raw then, others' [index, min, max]]
         self.judged_cycles = 0
         self.worst_healthy = 0.0                # largest vote distance / tolerance without a culprit
         self.cycles = 0
-        self.last: dict = {}                    # the last cycle's figures (diagnostics, XCP)
+        self._last: tuple | None = None         # the last cycle's figures: `last` builds the dict
 
     def step(self, now: float, swa: float, yaw_rate: float, ay: float, ax: float,
              wheel_speed, wheel_pressure_bar=None) -> frozenset[str]:
@@ -286,11 +335,17 @@ class RedundancyCheck:
             if self._suspect is not None and self._suspect_time >= p.detect_time - 1e-9:
                 self.latched.setdefault(FAULT_OF[self._suspect], now)
         get = f.get
-        self.last = {"vx": vx, "voted": voted, "judged": judged, "swa_rate": swa_rate, "yaw_accel": yaw_accel,
-                     "ax": ax, "steady": steady, "culprit": culprit, "worst": worst,
-                     "gyro": get("gyro", nan), "accel": get("accel", nan), "steering": get("steering", nan),
-                     "wheels": get("wheels", nan)}
+        self._last = (vx, voted, judged, swa_rate, yaw_accel, ax, steady, culprit, worst,
+                      get("gyro", nan), get("accel", nan), get("steering", nan), get("wheels", nan))
         return self.faults()
+
+    @property
+    def last(self) -> dict:
+        """The last cycle's figures (diagnostics, XCP), {} before the first: built when asked,
+        not every cycle."""
+        if self._last is None:
+            return {}
+        return dict(zip(_LAST_KEYS, self._last))
 
     def _stuck(self, now, swa, yaw_rate, ay, wheel_speed, raw) -> str | None:
         """The estimate whose sensor value has not changed by one bit for stuck_time while the
@@ -309,10 +364,14 @@ class RedundancyCheck:
                 continue
             if held is None or held[0] != value:
                 # changed: a new hold starts; the others' excursions from here, as
-                # [index in raw, lowest, highest] (lists: updated in place every cycle)
-                held_of[k] = (value, now, [[j, x, x] for j, x in enumerate(raw) if j != i and x == x])
+                # [index in raw, lowest, highest] (lists: updated in place every cycle), built
+                # from this cycle's raw when the value is first held again (most holds end at
+                # once: a live sensor changes every sample)
+                held_of[k] = [value, now, raw, None]
                 continue
-            ranges = held[2]
+            ranges = held[3]
+            if ranges is None:
+                ranges = held[3] = [[j, x, x] for j, x in enumerate(held[2]) if j != i and x == x]
             for r in ranges:
                 x = raw[r[0]]
                 if x == x:
@@ -334,4 +393,6 @@ class RedundancyCheck:
                 "worst_healthy_vote": round(self.worst_healthy, 3), "faults": dict(self.latched)}
 
 
+_LAST_KEYS = ("vx", "voted", "judged", "swa_rate", "yaw_accel", "ax", "steady", "culprit", "worst",
+              "gyro", "accel", "steering", "wheels")
 _NONE: frozenset[str] = frozenset()
