@@ -81,6 +81,14 @@ class CommandSourceMonitor:
         self._in_cycle = set()
         self._settled = False
 
+    def quiet(self, t: float) -> bool:
+        """Would check(t) return at once, changing nothing (the shortcut below)?"""
+        if not self._settled:
+            return False
+        edge = t - self.window
+        c, s, k = self._commands, self._statuses, self._conflicts
+        return not ((c and c[0] <= edge) or (s and s[0] <= edge) or (k and k[0] <= edge))
+
     def check(self, t: float) -> bool:
         """Update and return the condition at time t."""
         edge = t - self.window

@@ -29,11 +29,22 @@ import can
 from rcp_gateway.wire.codec import (COMMAND_FRAME, MOTOR_COMMAND_FRAME, MOTOR_STATUS_FRAME, STATUS_FRAME, WHEELS,
                                     Codec, FrameError)
 from rcp_gateway.wire.ids import GATEWAY_NODE
+from rcp_gateway.wire.inprocess import InProcessBus
 from sim_plant.command_source import CONDITION, CommandSourceMonitor
 from sim_plant.hydraulics import MODE_PASSIVE
 from sim_plant.plant import Plant
 from sim_plant.sensors import SensorFaults
 
+
+
+class _Unknown:
+    """The schedule entry of a frame the node was not built with: looking at it raises the
+    KeyError that a lookup of its name raises."""
+    def __init__(self, name: str):
+        self.name = name
+
+    def __getitem__(self, index):
+        raise KeyError(self.name)
 
 
 @dataclass
@@ -78,16 +89,26 @@ class PlantNode:
         if frames is None:
             frames = tuple(f for f in codec.frames_not_sent_by(GATEWAY_NODE)
                            if has_motors or f != MOTOR_STATUS_FRAME)
-        self.frames = frames
-        self._signals = {f: codec.signal_names(f) for f in self.frames}
-        self._cycle = {f: codec.cycle_time(f) for f in self.frames}
-        self._k = {f: 0 for f in self.frames}           # absolute schedule: start + k * cycle
-        self._due = {f: start + self._k[f] * self._cycle[f] for f in self.frames}   # that time, for the k now
+        self._signals = {f: codec.signal_names(f) for f in frames}
+        self._cycle = {f: codec.cycle_time(f) for f in frames}
         # per frame: (signal, is its alive counter), so a send only looks values up
-        self._plan = {f: tuple((sig, sig.endswith("_counter")) for sig in self._signals[f]) for f in self.frames}
+        self._plan = {f: tuple((sig, sig.endswith("_counter")) for sig in self._signals[f]) for f in frames}
+        # The schedule, per frame: [due, k, name, cycle, plan, fast]: its absolute schedule
+        # start + k * cycle and that time for the k now; fast: the codec may encode it from
+        # the measurements and the alive count (Codec.message_from: the alive counter this node
+        # fills in is the one the codec knows as the frame's)
+        self._entries = {}
+        for f in frames:
+            counters = tuple(sig for sig, counter in self._plan[f] if counter)
+            known = codec.counter_signal(f)
+            fast = counters == ((known,) if known is not None else ())
+            self._entries[f] = [start + 0 * self._cycle[f], 0, f, self._cycle[f], self._plan[f], fast]
+        self.frames = frames
         self._start = start
         self._next_due = start                           # earliest start + k * cycle of any frame
         self._alive = Counter()                          # 4-bit alive counters per frame
+        # idle(): only on a bus whose frames arrive by send() in this thread (lockstep)
+        self._queue = bus._queue if type(bus) is InProcessBus else None
         self._command_id = codec.frame_id(COMMAND_FRAME)
         self._status_id = codec.frame_id(STATUS_FRAME)
         # 0x3A1 only where there are machines to obey it
@@ -96,6 +117,21 @@ class PlantNode:
         self.command_source = CommandSourceMonitor(codec.cycle_time(COMMAND_FRAME))
         self.last_status: dict | None = None
         self.last_command_t: float | None = None
+        self._targets = tuple(f"target_pressure_{w}_bar" for w in WHEELS)
+        self._motor_targets = tuple(f"motor_target_torque_{w}" for w in WHEELS)
+        self._motor_torques = tuple(f"motor_torque_{w}" for w in WHEELS)
+
+    @property
+    def frames(self) -> tuple[str, ...]:
+        """The frames this node sends (a test may narrow them between ticks)."""
+        return self._frames
+
+    @frames.setter
+    def frames(self, frames) -> None:
+        self._frames = frames
+        # the schedule's entries in this order (a frame the node was not built with fails
+        # when it is looked up, as a KeyError of its name)
+        self._schedule = [self._entries.get(f) or _Unknown(f) for f in frames]
 
     def tick(self, t: float) -> None:
         self._receive(t)
@@ -107,6 +143,20 @@ class PlantNode:
         self._owed = None
         self._send_due(t)
 
+    def idle(self, t: float) -> bool:
+        """tick(t) where it has nothing to do: no frame has arrived (the in-process bus' queue
+        is empty and the bus open, so recv() returns None), the command-source check returns
+        at once (nothing arrived since it last ran and no time leaves its window: the counters
+        it copies are unchanged) and no frame is due; the step is deferred (defer_steps).
+        Then it does what tick(t) does there, owes the step, and returns True; otherwise it
+        does nothing and returns False (SimulatedClock.on_tick's idle)."""
+        queue = self._queue
+        if (queue is None or queue or not self.defer_steps or not self._next_due > t + 1e-9
+                or not self.bus._open or not self.command_source.quiet(t)):
+            return False
+        self._owed = t
+        return True
+
     def catch_up(self) -> None:
         """Run the deferred steps (defer_steps): the plant then is where tick() left it."""
         if self._owed is not None:
@@ -114,46 +164,52 @@ class PlantNode:
             self._owed = None
 
     def _receive(self, t: float) -> None:
+        recv, command_id, status_id, motor_id = self.bus.recv, self._command_id, self._status_id, self._motor_id
+        counters = self.counters
         while True:
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msg = recv(timeout=0.0)
             except can.CanError:
-                self.counters.receive_errors += 1
+                counters.receive_errors += 1
                 return
             if msg is None:
                 return
-            if msg.arbitration_id == self._motor_id and not msg.is_extended_id:
+            frame_id = msg.arbitration_id
+            if frame_id == motor_id and not msg.is_extended_id:
                 self._receive_motor_command(msg, t)
                 continue
-            if msg.arbitration_id not in (self._command_id, self._status_id) or msg.is_extended_id:
+            if (frame_id != command_id and frame_id != status_id) or msg.is_extended_id:
                 continue   # other nodes' sensor frames: not for the HCU
             try:
                 frame = self.codec.decode(msg)
             except FrameError:
-                if msg.arbitration_id == self._command_id:
-                    self.counters.commands_rejected += 1   # invalid command: HCU timeout keeps running
+                if frame_id == command_id:
+                    counters.commands_rejected += 1   # invalid command: HCU timeout keeps running
                 continue
-            src, was_ambiguous = self.command_source, self.command_source.ambiguous
-            if frame.frame_id == self._command_id:
+            src = self.command_source
+            was_ambiguous = src.ambiguous
+            if frame.frame_id == command_id:
                 v = frame.values
-                target = tuple(v[f"target_pressure_{w}_bar"] for w in WHEELS)
-                src.command((*target, v["control_mode"]), t)
+                k0, k1, k2, k3 = self._targets
+                target = (v[k0], v[k1], v[k2], v[k3])
+                mode = v["control_mode"]
+                src.command((*target, mode), t)
                 if src.check(t):
-                    self.counters.commands_ignored += 1
+                    counters.commands_ignored += 1
                 else:
                     self.catch_up()   # the steps of the ticks before ran with the command before
-                    self.plant.command(target, v["control_mode"], t)
-                self.counters.commands_received += 1
+                    self.plant.command(target, mode, t)
+                counters.commands_received += 1
                 self.last_command_t = t
             else:
-                self.counters.status_received += 1
+                counters.status_received += 1
                 self.last_status = dict(frame.values)
                 src.status(int(frame.values["cycle_counter"]), t)
                 src.check(t)
             if src.ambiguous and not was_ambiguous:
                 self.catch_up()
                 self.plant.command((0.0, 0.0, 0.0, 0.0), MODE_PASSIVE, t)   # release: see the docstring
-                self.counters.conditions[CONDITION] += 1
+                counters.conditions[CONDITION] += 1
 
     def _receive_motor_command(self, msg, t: float) -> None:
         try:
@@ -163,7 +219,7 @@ class PlantNode:
             return
         v = frame.values
         self.catch_up()
-        self.plant.command_motors(tuple(v[f"motor_target_torque_{w}"] for w in WHEELS), t)
+        self.plant.command_motors(tuple(v[k] for k in self._motor_targets), t)
         self.counters.motor_commands_received += 1
 
     def _check_command_source(self, t: float) -> None:
@@ -180,31 +236,36 @@ class PlantNode:
         if self._next_due > t + eps:
             return          # (most ticks: every frame's due time is the one below, unchanged)
         measurements = None
-        due = self._due
-        for name in self.frames:
-            if due[name] > t + eps:
+        start, codec, send, counters, alive_of = self._start, self.codec, self.bus.send, self.counters, self._alive
+        for entry in self._schedule:
+            if entry[0] > t + eps:
                 continue
+            due, k, name, cycle, plan, fast = entry
             # a frame is sent once per tick even if ticks are coarser than its cycle
-            while self._start + self._k[name] * self._cycle[name] <= t + eps:
-                self._k[name] += 1
-            due[name] = self._start + self._k[name] * self._cycle[name]
+            while start + k * cycle <= t + eps:
+                k += 1
+            entry[0], entry[1] = start + k * cycle, k
             if measurements is None:
                 measurements = self.plant.measurements()
                 if self._motor_id is not None:    # the machines' own torque estimate: the true torque
-                    measurements.update(zip((f"motor_torque_{w}" for w in WHEELS), self.plant.motor_torque))
+                    measurements.update(zip(self._motor_torques, self.plant.motor_torque))
                 if self.sensor_faults is not None:
                     measurements = self.sensor_faults.apply(t, measurements)
-            alive = self._alive[name] % 16
-            values = {sig: alive if counter else measurements[sig] for sig, counter in self._plan[name]}
-            self._alive[name] += 1
+            alive = alive_of[name] % 16
+            msg = codec.message_from(name, measurements, alive, t) if fast else None
+            if msg is None:       # (the general path: it also says what it refuses)
+                values = {sig: alive if counter else measurements[sig] for sig, counter in plan}
+                alive_of[name] += 1
+                try:
+                    msg = codec.message(name, values, timestamp=t)
+                except FrameError:
+                    counters.encode_errors[name] += 1
+                    continue
+            else:
+                alive_of[name] += 1
             try:
-                msg = self.codec.message(name, values, timestamp=t)
-            except FrameError:
-                self.counters.encode_errors[name] += 1
-                continue
-            try:
-                self.bus.send(msg, timeout=0.0)
-                self.counters.frames_sent += 1
+                send(msg, timeout=0.0)
+                counters.frames_sent += 1
             except can.CanError:
-                self.counters.send_errors += 1
-        self._next_due = min((due[f] for f in self.frames), default=math.inf)
+                counters.send_errors += 1
+        self._next_due = min((entry[0] for entry in self._schedule), default=math.inf)

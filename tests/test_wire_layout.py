@@ -139,10 +139,14 @@ def test_decode_equals_the_independent_oracle(rng):
         assert ours[len(m.signals):] == [payload[m.crc_byte]] == [oracle.crc(m, payload)]
 
 
+# the fused functions (MessageLayout.compile_frames) off as well: the plain codec is the general path
+NO_FUSED = dict(fast_frame=None, fast_message=None, fast_message_from=None)
+
+
 def _without_layouts() -> Codec:
     c = Codec()
     for name, spec in list(c._by_name.items()):
-        plain = replace(spec, layout=None, fast_decode=None, fast_encode=None)
+        plain = replace(spec, layout=None, fast_decode=None, fast_encode=None, **NO_FUSED)
         c._by_name[name] = c._by_id[spec.message.frame_id] = plain
     return c
 
@@ -184,7 +188,7 @@ def test_the_codec_encodes_the_same_with_and_without_layouts(rng):
 def _general_only(codec: Codec) -> Codec:
     """The codec with the straight-line functions switched off (layouts kept)."""
     for name, spec in list(codec._by_name.items()):
-        plain = replace(spec, fast_decode=None, fast_encode=None)
+        plain = replace(spec, fast_decode=None, fast_encode=None, **NO_FUSED)
         codec._by_name[name] = codec._by_id[spec.message.frame_id] = plain
     return codec
 

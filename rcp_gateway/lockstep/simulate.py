@@ -24,6 +24,7 @@ from rcp_gateway.runtime.gateway import Gateway, GatewayConfig
 from rcp_gateway.evaluation.metrics import evaluate_run
 from rcp_gateway.wire.bus import BusConfig, open_bus
 from rcp_gateway.wire.codec import WHEELS, Codec
+from rcp_gateway.wire.inprocess import InProcessBus
 from sim_plant.kernel import TRUTH_INDEX
 from sim_plant.maneuvers import Maneuver, make_maneuver
 from sim_plant.node import PlantNode
@@ -166,8 +167,16 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
                     for listener in bus_listeners:
                         listener(msg)
 
-        # nothing but the node at a tick (no hooks, no recording): the clock calls it directly
-        clock.on_tick(on_tick if tick_hooks or tap is not None else node.tick)
+        # nothing but the node at a tick (no hooks, no recording): the clock calls it directly.
+        # Without hooks, a tick where the node has nothing to do is node.idle(t) (nothing has
+        # arrived on either bus, so the recording has nothing to read either)
+        if tick_hooks:
+            clock.on_tick(on_tick)
+        elif tap is not None:
+            tap_queue = tap._queue if isinstance(tap, InProcessBus) else None
+            clock.on_tick(on_tick, idle=None if tap_queue is None else (lambda t: not tap_queue and node.idle(t)))
+        else:
+            clock.on_tick(node.tick, idle=node.idle)
         for fb in fault_buses.values():   # delayed frames leave on the 1 ms tick, not the sender's next call
             clock.on_tick(lambda t, fb=fb: fb.pump())
         wall0, cpu0 = time.perf_counter(), time.process_time()

@@ -58,20 +58,37 @@ class SimulatedClock:
         self._k = 0
         self._t = 0.0
         self._on_tick: list[Callable[[float], None]] = []
+        self._idle: list[Callable[[float], bool] | None] = []
 
-    def on_tick(self, callback: Callable[[float], None]) -> None:
-        """Call `callback(t)` at every tick, in registration order."""
+    def on_tick(self, callback: Callable[[float], None], idle: Callable[[float], bool] | None = None) -> None:
+        """Call `callback(t)` at every tick, in registration order.
+
+        idle(t), optional: a cheap stand-in for callback(t) at a tick where the callback has
+        nothing to do (a plant node with nothing to receive, to check or to send): it returns
+        True having done all that callback(t) would have done there, or False having done
+        nothing, and the clock then calls callback(t). Used only while the callback is the
+        only one: no other callback runs between its ticks that could give it something to do."""
         self._on_tick.append(callback)
+        self._idle.append(idle)
 
     def now(self) -> float:
         return self._t
 
     def sleep_until(self, t: float) -> None:
         eps = 1e-9 * self.tick
-        while (self._k + 1) * self.tick <= t + eps:
-            self._k += 1
-            self._t = self._k * self.tick
-            for callback in self._on_tick:
-                callback(self._t)
+        if len(self._on_tick) == 1 and self._idle[0] is not None:
+            callback, idle = self._on_tick[0], self._idle[0]
+            tick = self.tick
+            while (self._k + 1) * tick <= t + eps:
+                self._k += 1
+                self._t = self._k * tick
+                if not idle(self._t):
+                    callback(self._t)
+        else:
+            while (self._k + 1) * self.tick <= t + eps:
+                self._k += 1
+                self._t = self._k * self.tick
+                for callback in self._on_tick:
+                    callback(self._t)
         if t > self._t:  # a deadline between ticks (rate not a divisor of the tick rate)
             self._t = t

@@ -235,6 +235,11 @@ class _MessageSpec:
     name: str = ""
     frame_id: int = 0
     length: int = 0
+    # the straight-line code fused with the checks, the CRC and the Frame / can.Message around
+    # it (MessageLayout.compile_frames; None: the steps one by one)
+    fast_frame: object = None
+    fast_message: object = None
+    fast_message_from: object = None
 
 
 def default_dbc_path() -> Path:
@@ -319,14 +324,25 @@ class Codec:
                 raise ValueError(f"{path}: {message.name}: the CRC must be the message's last signal")
             layout = compile_layout(message)
             fast = (None, None)
+            fused = (None, None, None)
+            reserved = full & ~_used_bits(message)
+            counter = counter if crc_byte is not None else None
             if layout is not None and crc_byte is None:
                 fast = layout.compile_si(specs)
+                fused = layout.compile_frames(specs, name=message.name, frame_id=message.frame_id, zero=None,
+                                              reserved_mask=reserved, crc=None, make_frame=(_new, Frame),
+                                              make_message=_data_frame, counter=None)
             elif layout is not None:
                 fast = _with_crc(layout, specs, crc_signal, crc_byte, message.frame_id)
-            spec = _MessageSpec(message, tuple(specs), full & ~_used_bits(message), layout,
-                                crc_byte, crc_signal, counter if crc_byte is not None else None, *fast,
+                crc_spec = _SignalSpec(crc_signal, _CRC_KEY, None, 0.0, 255.0, 0.0, 255.0)
+                fused = layout.compile_frames((*specs, crc_spec), name=message.name, frame_id=message.frame_id,
+                                              zero=crc_signal, reserved_mask=reserved,
+                                              crc=_crc_tables(message.frame_id, message.length, crc_byte),
+                                              make_frame=(_new, Frame), make_message=_data_frame, counter=counter)
+            spec = _MessageSpec(message, tuple(specs), reserved, layout,
+                                crc_byte, crc_signal, counter, *fast,
                                 _crc_seed(message.frame_id) if crc_byte is not None else None,
-                                message.name, message.frame_id, message.length)
+                                message.name, message.frame_id, message.length, *fused)
             by_id[message.frame_id] = spec
             by_name[message.name] = spec
         return db, by_id, by_name
@@ -388,6 +404,12 @@ class Codec:
     # -- decode ---------------------------------------------------------------
     def decode(self, msg: can.Message) -> Frame:
         """Decode a python-can message. Raises FrameError (and counts it) if the DBC forbids it."""
+        spec = self._by_id.get(msg.arbitration_id)
+        if (spec is not None and spec.fast_frame is not None
+                and not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd)
+                and (frame := spec.fast_frame(msg.data, msg.timestamp)) is not None):
+            self.stats.decoded[spec.name] += 1     # (None: something to reject, said below)
+            return frame
         if msg.is_error_frame or msg.is_remote_frame:
             self._reject("not_a_data_frame",
                          f"0x{msg.arbitration_id:X}: {'error' if msg.is_error_frame else 'remote'} frame")
@@ -401,6 +423,9 @@ class Codec:
 
     def decode_raw(self, frame_id: int, data: bytes, timestamp: float = 0.0) -> Frame:
         spec = self._by_id.get(frame_id)
+        if spec is not None and spec.fast_frame is not None and (frame := spec.fast_frame(data, timestamp)) is not None:
+            self.stats.decoded[spec.name] += 1
+            return frame
         if spec is None:
             self._reject("unknown_id", f"ID 0x{frame_id:X} is not in the DBC")
         message = spec.message
@@ -481,7 +506,22 @@ class Codec:
     def message(self, name: str, values: Mapping[str, float], timestamp: float = 0.0) -> can.Message:
         """Encode into a python-can Message ready to send."""
         spec = self._spec_by_name(name)
+        if spec.fast_message is not None and (msg := spec.fast_message(values, timestamp)) is not None:
+            self.stats.encoded[name] += 1
+            return msg
         return _data_frame(spec.frame_id, self._encode(spec, name, values), timestamp)
+
+    def message_from(self, name: str, source: Mapping[str, float], count: int,
+                     timestamp: float = 0.0) -> can.Message | None:
+        """message(name, values, timestamp) of the values {signal: count if it is the frame's
+        alive counter (counter_signal) else source[signal]}, without building that dict (a
+        node that sends its measurements). None: this took no decision, ask message() with
+        that dict (a value to reject, a missing one, or no compiled layout)."""
+        spec = self._spec_by_name(name)
+        if spec.fast_message_from is not None and (msg := spec.fast_message_from(source, count, timestamp)) is not None:
+            self.stats.encoded[name] += 1
+            return msg
+        return None
 
     def command_message(self, target_pressure_bar: Sequence[float], control_mode: int,
                         timestamp: float = 0.0) -> can.Message:
@@ -536,6 +576,25 @@ def _e2e_crc_from(seed: int, data: bytes, crc_byte: int) -> int:
     for b in data[:crc_byte] + data[crc_byte + 1:]:
         crc = table[crc ^ b]
     return crc ^ _CRC_XOR
+
+
+def _crc_tables(frame_id: int, length: int, crc_byte: int) -> tuple:
+    """(crc_byte, K, ((index, table), ...)) with _e2e_crc(frame_id, data, crc_byte) ==
+    K ^ table[data[index]] ^ ... over every index but crc_byte, for any payload of `length`.
+    The table walk from a register is linear over GF(2) in the register and the bytes, so the
+    CRC is the walk of the seed over zeros (K, with the final XOR) XOR each byte's walk alone,
+    from a zero register, followed by the zeros after it (its table)."""
+    index = tuple(i for i in range(length) if i != crc_byte)
+    n = len(index)
+
+    def walk(crc: int, data) -> int:
+        for b in data:
+            crc = _CRC_TABLE[crc ^ b]
+        return crc
+    k = walk(_crc_seed(frame_id), bytes(n)) ^ _CRC_XOR
+    tables = tuple((i, tuple(walk(0, bytes(j) + bytes((b,)) + bytes(n - 1 - j)) for b in range(256)))
+                   for j, i in enumerate(index))
+    return crc_byte, k, tables
 
 
 _CRC_KEY = "__e2e_crc__"

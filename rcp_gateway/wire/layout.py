@@ -102,16 +102,86 @@ class MessageLayout:
         zero: the DBC name of an unsigned field whose every raw value is in its range (an E2E
         CRC byte, filled in afterwards): encode writes 0 there without asking `values` for it
         (what asking for a 0 would do) and decode leaves it out (its check cannot fail)."""
+        consts: dict[str, object] = {}
+        c = _constants(consts)
+        lines, items = self._decode_lines(signals, zero, c)
+        dec = ["def decode(data):", *lines, "    return {" + ", ".join(items) + "}"]
+        asked = len(signals) - (zero in self.names)
+        enc = ["def encode(values):", f"    if len(values) != {asked}:", "        return None",
+               "    le = be = 0", "    try:", *self._encode_lines(signals, zero, c),
+               "    except (KeyError, TypeError, ValueError, OverflowError):", "        return None",
+               f"    return {self._payload()}"]
+        namespace = _exec(consts, dec + [""] + enc, self.message.name)
+        return namespace["decode"], namespace["encode"]
+
+    def compile_frames(self, signals, *, name: str, frame_id: int, zero: str | None, reserved_mask: int,
+                       crc: tuple | None, make_frame: tuple, make_message, counter: str | None) -> tuple:
+        """(frame, message, message_from): the straight-line functions of compile_si fused with
+        what the codec does around them, for the frames of a bus (one call per frame instead
+        of four or five, no intermediate dict or payload):
+
+        frame(data, timestamp) -> the decoded `Frame` (make_frame = (new, cls): its fields
+        put into the instance's dict, as codec._frame does), or None if the length, a
+        reserved bit, the E2E CRC or a value's range is wrong;
+        message(values, timestamp) -> the `can.Message` (make_message(frame_id, payload,
+        timestamp)) of encode(values) with its CRC filled in, or None where encode says None;
+        message_from(source, count, timestamp): message() of the values {s: count if s is
+        `counter` else source[s] for every signal s}, without that dict (a node that sends
+        its measurements and an alive counter); None as message(), also for a missing key.
+
+        crc: None, or (crc byte, K, ((byte index, table), ...)): the E2E CRC of the payload
+        is K ^ table[payload[index]] ^ ... over the other bytes (codec._crc_tables). None
+        always means: the codec's general path decides (and rejects with its reason)."""
+        consts: dict[str, object] = {}
+        c = _constants(consts)
+        n = self.length
+        all_little = all(f.little for f in self._fields)
+        lines, items = self._decode_lines(signals, zero, c)
+        dec = ["def frame(data, timestamp):", f"    if len(data) != {n}:", "        return None"]
+        if crc is not None:
+            crc_byte, k, tables = crc
+            terms = " ^ ".join([c(k)] + [f"{c(t)}[data[{i}]]" for i, t in tables])
+            dec += [f"    if data[{crc_byte}] != {terms}:", "        return None"]
+        if reserved_mask:
+            if lines[0].startswith("    xl ="):
+                dec += [lines.pop(0), f"    if xl & {reserved_mask}:", "        return None"]
+            else:
+                dec += [f"    if int.from_bytes(data, 'little') & {reserved_mask}:", "        return None"]
+        new, cls = make_frame
+        dec += lines + [f"    f = {c(new)}({c(cls)})", "    d = f.__dict__", f"    d['name'] = {name!r}",
+                        f"    d['frame_id'] = {frame_id}", "    d['values'] = {" + ", ".join(items) + "}",
+                        "    d['timestamp'] = timestamp", "    return f"]
+        tail = []
+        if crc is None:
+            tail.append(f"    data = {self._payload()}")
+        elif all_little:
+            shifted = [f"(le >> {8 * i}) & 255" if i else "le & 255" for i, _ in tables]
+            terms = " ^ ".join([c(k)] + [f"{c(t)}[{x}]" for (_, t), x in zip(tables, shifted)])
+            tail += [f"    data = (le | ({terms}) << {8 * crc_byte}).to_bytes({n}, 'little')"]
+        else:
+            terms = " ^ ".join([c(k)] + [f"{c(t)}[data[{i}]]" for i, t in tables])
+            tail += [f"    data = {self._payload()}",
+                     f"    data = data[:{crc_byte}] + bytes(({terms},)) + data[{crc_byte + 1}:]"]
+        tail.append(f"    return {c(make_message)}({frame_id}, data, timestamp)")
+        asked = len(signals) - (zero in self.names)
+        catch = ["    except (KeyError, TypeError, ValueError, OverflowError):", "        return None"]
+        msg = ["def message(values, timestamp):", f"    if len(values) != {asked}:", "        return None",
+               "    le = be = 0", "    try:", *self._encode_lines(signals, zero, c), *catch, *tail]
+        names = [s.name for f, s in zip(self._fields, signals) if f.name != zero]
+        if counter is not None and counter not in names:
+            raise ValueError(f"{self.message.name}: no signal {counter!r}")
+        frm = ["def message_from(source, count, timestamp):", "    le = be = 0", "    try:",
+               *self._encode_lines(signals, zero, c, lambda s: "count" if s == counter else f"source[{s!r}]"),
+               *catch, *tail]
+        namespace = _exec(consts, dec + [""] + msg + [""] + frm, self.message.name)
+        return namespace["frame"], namespace["message"], namespace["message_from"]
+
+    def _decode_lines(self, signals, zero, c) -> tuple[list, list]:
+        """compile_si's decode: the lines that set v0, v1, ... from `data` (returning None for
+        a value out of range), and the items of the values dict."""
         if tuple(s.dbc_name for s in signals) != self.names:
             raise ValueError(f"{self.message.name}: signals {[s.dbc_name for s in signals]} are not the layout's {self.names}")
-        consts: dict[str, object] = {}
-
-        def c(value) -> str:     # a constant of the generated code, by name (exact, any type)
-            key = f"k{len(consts)}"
-            consts[key] = value
-            return key
-
-        dec = ["def decode(data):"]
+        dec = []
         if any(f.little for f in self._fields):
             dec.append("    xl = int.from_bytes(data, 'little')")
         if not all(f.little for f in self._fields):
@@ -137,11 +207,17 @@ class MessageLayout:
             dec += [f"    if not ({c(s.low)} <= v <= {c(s.high)}):", "        return None"]
             dec.append(f"    v{i} = int(v)" if s.to_si is None else f"    v{i} = v * {c(s.to_si)}")
             out.append(f"{s.name!r}: v{i}")
-        dec.append("    return {" + ", ".join(out) + "}")
+        return dec, out
 
-        asked = len(signals) - (zero in self.names)
-        enc = ["def encode(values):", f"    if len(values) != {asked}:", "        return None",
-               "    le = be = 0", "    try:"]
+    def _encode_lines(self, signals, zero, c, get=None) -> list:
+        """compile_si's encode: the lines (inside its try) that put each raw value into le or
+        be, returning None for anything the general path must say; get(name): the source
+        expression of a signal's value (default values[name])."""
+        if tuple(s.dbc_name for s in signals) != self.names:
+            raise ValueError(f"{self.message.name}: signals {[s.dbc_name for s in signals]} are not the layout's {self.names}")
+        if get is None:
+            get = lambda name: f"values[{name!r}]"      # noqa: E731
+        enc = []
         for f, s in zip(self._fields, signals):
             if f.name == zero:
                 continue                # raw 0: no bits to set
@@ -151,15 +227,15 @@ class MessageLayout:
                 # an integer in [low, high] is in [minimum, maximum] (integers, less than a bit
                 # apart from low and high): the clamps below leave it, round() of it is itself
                 # and the field holds it, so only the range check can say no
-                enc += [f"        v = int(values[{s.name!r}])", f"        if not ({c(s.low)} <= v <= {c(s.high)}):",
+                enc += [f"        v = int({get(s.name)})", f"        if not ({c(s.low)} <= v <= {c(s.high)}):",
                         "            return None", f"        {'le' if f.little else 'be'} |= (v & {f.mask}) << {f.shift}"]
                 continue
             if s.to_si is None:
-                enc.append(f"        v = int(values[{s.name!r}])")
+                enc.append(f"        v = int({get(s.name)})")
             elif s.to_si == 1.0:
-                enc.append(f"        v = float(values[{s.name!r}])")          # x / 1.0 is x
+                enc.append(f"        v = float({get(s.name)})")          # x / 1.0 is x
             else:
-                enc.append(f"        v = float(values[{s.name!r}]) / {c(s.to_si)}")
+                enc.append(f"        v = float({get(s.name)}) / {c(s.to_si)}")
             mn, mx = c(s.minimum), c(s.maximum)
             enc += [f"        if not ({c(s.low)} <= v <= {c(s.high)}):", "            return None",
                     f"        if {mn} > v:", f"            v = {mn}",            # min(max(v, mn), mx)
@@ -172,16 +248,28 @@ class MessageLayout:
                 enc.append(f"        r = {c(f.to_raw)}(v)")
             enc += [f"        if not ({-f.sign_bit} <= r <= {hi}):", "            return None",
                     f"        {'le' if f.little else 'be'} |= (r & {f.mask}) << {f.shift}"]
-        enc += ["    except (KeyError, TypeError, ValueError, OverflowError):", "        return None"]
+        return enc
+
+    def _payload(self) -> str:
+        """The payload of le and be (compile_si's encode)."""
         n = self.length
         if all(f.little for f in self._fields):
-            enc.append(f"    return le.to_bytes({n}, 'little')")
-        else:
-            enc.append(f"    return (int.from_bytes(le.to_bytes({n}, 'little'), 'big') | be).to_bytes({n}, 'big')")
-        namespace = dict(consts)
-        exec(compile("\n".join(dec) + "\n\n" + "\n".join(enc) + "\n",
-                     f"<layout {self.message.name}>", "exec"), namespace)
-        return namespace["decode"], namespace["encode"]
+            return f"le.to_bytes({n}, 'little')"
+        return f"(int.from_bytes(le.to_bytes({n}, 'little'), 'big') | be).to_bytes({n}, 'big')"
+
+
+def _constants(consts: dict):
+    def c(value) -> str:     # a constant of the generated code, by name (exact, any type)
+        key = f"k{len(consts)}"
+        consts[key] = value
+        return key
+    return c
+
+
+def _exec(consts: dict, lines: list, name: str) -> dict:
+    namespace = dict(consts)
+    exec(compile("\n".join(lines) + "\n", f"<layout {name}>", "exec"), namespace)
+    return namespace
 
 
 def _field_bits(message: cantools.database.can.Message, signal) -> tuple[int, int] | None:
