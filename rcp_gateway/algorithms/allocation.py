@@ -31,6 +31,7 @@ import scipy.sparse as sp
 
 from rcp_gateway.wire.codec import SteerState
 
+from . import _allocation_kernel as _K
 from .vehicle import ActuatorModel, ControllerVehicleParams, actuator_models  # noqa: F401 (re-exported)
 
 FL, FR, RL, RR = range(4)
@@ -79,6 +80,24 @@ class AllocationResult:
     iterations: int
 
 
+# AllocationResult is a frozen dataclass: its __init__ sets its 7 fields one by one through
+# object.__setattr__ (about 1 us). The compiled path fills the instance's __dict__ in one go
+# instead: the same immutable value (equal, hashed, printed and pickled alike, the fields in
+# the same order; tests/test_perf_alloc.py). Only while the class has no __post_init__ and no
+# __slots__ (nothing else its __init__ would do); otherwise __init__.
+_RESULT_PLAIN = not hasattr(AllocationResult, "__post_init__") and not hasattr(AllocationResult, "__slots__")
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
+
+def _result(p, yaw, fx, lo, up, status, iters, _new=object.__new__, _set=object.__setattr__):
+    if not _RESULT_PLAIN:
+        return AllocationResult(tuple(p), yaw, fx, tuple(lo), tuple(up), status, iters)
+    r = _new(AllocationResult)
+    _set(r, "__dict__", {"pressure_bar": tuple(p), "yaw_moment": yaw, "longitudinal_force": fx,
+                         "lower_bar": tuple(lo), "upper_bar": tuple(up), "status": status, "iterations": iters})
+    return r
+
+
 def effectiveness(vehicle: ControllerVehicleParams, steer_angle: float,
                   rear_steer_angle: float = 0.0) -> np.ndarray:
     """3x4 matrix: [Fx; Fy; Mz] per bar of brake pressure at FL FR RL RR (eq. 15).
@@ -119,6 +138,11 @@ def _effectiveness(vehicle, steer_angle, rear_steer_angle=0.0):
 _last_effectiveness: tuple | None = None
 
 
+def _forget_effectiveness():
+    global _last_effectiveness
+    _last_effectiveness = None
+
+
 def _compiled_solver(solver: "osqp.OSQP"):
     """osqp >= 1.0's compiled solver object behind the Python interface, if it has the calls
     the allocation uses; None (use the public interface) otherwise, e.g. osqp 0.6."""
@@ -149,6 +173,7 @@ class ControlAllocator:
         self._solver = None
         self._fresh = False
         self._ext = None            # osqp's compiled solver, when its interface exposes it
+        self._ext_views = None
         cfg = self.cfg
         # W_v without / with a lateral demand (without one, the side force is free)
         self._wv = {fy: np.array([cfg.weight_fx / cfg.force_norm, w / cfg.force_norm,
@@ -156,6 +181,52 @@ class ControlAllocator:
                     for fy, w in ((False, 0.0), (True, cfg.weight_fy))}
         self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
         self._gains = vehicle.torque_per_bar
+        self._fast = self._fast_path()
+
+    def _fast_path(self):
+        """The compiled kernel, its constants and its buffers; None (the general code only)
+        for the rule method, without numba, or where a constant is not a plain float (an int
+        in a calibration keeps Python's int arithmetic and result types in the general code)."""
+        cfg, v = self.cfg, self.vehicle
+        if cfg.method != "qp":
+            return None
+        floats = (cfg.release_rate_bar_per_s, cfg.build_rate_bar_per_s, self.p_max, cfg.friction, cfg.tyre_margin,
+                  v.rolling_radius, *self._gains, v.torque_per_bar_front, v.torque_per_bar_rear,
+                  v.cg_to_front_axle, v.cg_to_rear_axle, v.track_front, v.track_rear,
+                  *self._wv_floats[False], *self._wv_floats[True], cfg.zeta, cfg.weight_full_error,
+                  cfg.brake_weight_calm, cfg.brake_weight_urgent, cfg.fixed_brake_weight, cfg.utilisation_weight,
+                  cfg.understeer_front_factor)
+        if (len(self._gains) != 4 or not all(type(x) is float for x in floats)
+                or type(cfg.dynamic) is not bool or type(cfg.rear_in_oversteer) is not bool):
+            return None
+        compiled = _K.compiled()
+        if compiled is None:
+            return None
+        consts = dict(release=cfg.release_rate_bar_per_s, build=cfg.build_rate_bar_per_s, pmax=self.p_max,
+                      friction=cfg.friction, margin=cfg.tyre_margin, radius=v.rolling_radius,
+                      g0=self._gains[0], g1=self._gains[1], g2=self._gains[2], g3=self._gains[3],
+                      # as _effectiveness() works them out (the rear wheels' angle is 0.0)
+                      gf=v.torque_per_bar_front / v.rolling_radius, gr=v.torque_per_bar_rear / v.rolling_radius,
+                      a=v.cg_to_front_axle, b=v.cg_to_rear_axle, hf=0.5 * v.track_front, hr=0.5 * v.track_rear,
+                      cr=math.cos(0.0), sr=math.sin(0.0),
+                      zeta=cfg.zeta, dynamic=1.0 if cfg.dynamic else 0.0, wfe=cfg.weight_full_error,
+                      calm=cfg.brake_weight_calm, urgent=cfg.brake_weight_urgent, fixed=cfg.fixed_brake_weight,
+                      uw=cfg.utilisation_weight, uff=cfg.understeer_front_factor,
+                      rear_in_oversteer=1.0 if cfg.rear_in_oversteer else 0.0)
+        for fy, (x, y, z) in self._wv_floats.items():
+            consts.update({f"wvx{int(fy)}": x, f"wvy{int(fy)}": y, f"wvz{int(fy)}": z})
+        # one work array, 64-byte aligned; what numpy's BLAS reads are views of it shaped and
+        # strided as the general code's own arrays (WB 3x4 C order and its transpose, -2 WB's
+        # transpose 4x3 F order, the demand vector, the pressures), each on a 64-byte boundary
+        buf = np.zeros(_K.WORK_SIZE + 8)
+        off = (-buf.ctypes.data % 64) // 8
+        w = buf[off:off + _K.WORK_SIZE]
+        for i, name in enumerate(_K.CONSTANTS):
+            w[_K.CONST + i] = consts[name]
+        WB = w[_K.WB:_K.WB + 12].reshape(3, 4)
+        N2 = w[_K.N2:_K.N2 + 12].reshape(3, 4)
+        return (*_K.entry_points(compiled), w, WB, WB.T, N2.T, w[_K.VEC:_K.VEC + 3], w[_K.P:_K.P + 4],
+                w[_K.LO_S:_K.LO_S + 4], w[_K.UP_S:_K.UP_S + 4], w[_K.PX:_K.PX + 10], np.zeros((3, 4)))
 
     def resolved(self, cfg: AllocationConfig) -> AllocationConfig:
         """cfg with the rate limits the vehicle's HCU model gives wherever cfg leaves them None."""
@@ -190,7 +261,12 @@ class ControlAllocator:
                            # would make the result depend on the CPU load. Fixed instead.
                            adaptive_rho_interval=25)
         self._fresh = True
-        self._ext = _compiled_solver(self._solver)
+        self._ext = ext = _compiled_solver(self._solver)
+        # osqp's info and solution as the live views its binding hands out (the same object at
+        # every access: then reading them after a solve is reading the solver's own fields)
+        self._ext_views = None
+        if ext is not None and ext.info is ext.info and ext.solution is ext.solution:
+            self._ext_views = (ext.info, ext.solution)
 
     # -- bounds ---------------------------------------------------------------
     def bounds(self, last_pressure_bar: Sequence[float], dt: float, steer_state: SteerState,
@@ -288,6 +364,129 @@ class ControlAllocator:
 
     # -- allocation -----------------------------------------------------------
     def allocate(self, yaw_moment_demand: float, steer_angle: float,
+                 last_pressure_bar: Sequence[float], dt: float,
+                 steer_state: SteerState = SteerState.NEUTRAL, yaw_rate_error: float = 0.0,
+                 normal_force: Sequence[float] | None = None,
+                 lateral_force: Sequence[float] | None = None,
+                 longitudinal_demand: float | None = None,
+                 lateral_demand: float | None = None) -> AllocationResult:
+        """Wheel pressures for the demand (SAE 2013-01-0712 eq. 19-21; the module's docstring).
+
+        The qp method's float parts run in one compiled function (_allocation_kernel) when
+        the inputs are plain floats (tuples of them) and finite; everything else, and the
+        rule method, takes _allocate_general(), the reference the fast path is tested
+        against (tests/test_perf_alloc.py): the same results to the bit, the same errors."""
+        fast = self._fast
+        if fast is None or self._ext is None and self._solver is not None:
+            return self._allocate_general(yaw_moment_demand, steer_angle, last_pressure_bar, dt, steer_state,
+                                          yaw_rate_error, normal_force, lateral_force,
+                                          longitudinal_demand, lateral_demand)
+        prepare, hessian, clip, w, WB, WBT, N2T, vec, p, lo_s, up_s, Px, B = fast
+        fz, fy, fxd, fyd = normal_force, lateral_force, longitudinal_demand, lateral_demand
+        # plain floats only (a numpy scalar, an int, a list... keeps its own arithmetic there)
+        if (type(yaw_moment_demand) is not float or type(dt) is not float or type(yaw_rate_error) is not float
+                or type(last_pressure_bar) is not tuple or len(last_pressure_bar) != 4
+                or not (type(last_pressure_bar[0]) is type(last_pressure_bar[1]) is type(last_pressure_bar[2])
+                        is type(last_pressure_bar[3]) is float)
+                or (fz is not None and (type(fz) is not tuple or len(fz) != 4
+                                        or not type(fz[0]) is type(fz[1]) is type(fz[2]) is type(fz[3]) is float))
+                or (fy is not None and (fz is None or type(fy) is not tuple or len(fy) != 4
+                                        or not type(fy[0]) is type(fy[1]) is type(fy[2]) is type(fy[3]) is float))
+                or (fxd is not None and type(fxd) is not float) or (fyd is not None and type(fyd) is not float)):
+            return self._allocate_general(yaw_moment_demand, steer_angle, last_pressure_bar, dt, steer_state,
+                                          yaw_rate_error, normal_force, lateral_force,
+                                          longitudinal_demand, lateral_demand)
+        vehicle = self.vehicle
+        last = _last_effectiveness
+        flags = ((0 if fz is None else 1) + (0 if fy is None else 2) + (4 if steer_state == _OVERSTEER else 0)
+                 + (8 if steer_state == _UNDERSTEER else 0) + (0 if fxd is None else 32) + (0 if fyd is None else 64))
+        try:
+            if last is not None and last[0] is vehicle and last[1] == steer_angle and last[2] == 0.0:
+                # effectiveness()'s matrix, kept for this angle: copied into B
+                code = prepare(w, B, last[3][0], flags + 16, (yaw_moment_demand, 0.0, 0.0, dt, yaw_rate_error,
+                                                             0.0 if fxd is None else fxd, 0.0 if fyd is None else fyd),
+                               last_pressure_bar, _ZERO4 if fz is None else fz, _ZERO4 if fy is None else fy)
+            else:
+                # worked out into B, the allocator's own array. effectiveness()'s cache then
+                # changes as the general code changes it, as far as any result can tell: it is
+                # keyed on ==, so a kept +0.0 angle serves a -0.0 one (and the other way round);
+                # any other angle's matrix is the same whether kept or worked out again.
+                zero = steer_angle == 0.0
+                if zero:
+                    B = np.empty((3, 4))
+                code = prepare(w, B, B, flags, (yaw_moment_demand, math.cos(steer_angle), math.sin(steer_angle), dt,
+                                                  yaw_rate_error, 0.0 if fxd is None else fxd,
+                                                  0.0 if fyd is None else fyd),
+                               last_pressure_bar, _ZERO4 if fz is None else fz, _ZERO4 if fy is None else fy)
+                if code >= 0:
+                    if zero:
+                        B.flags.writeable = False
+                        self._keep_effectiveness(steer_angle, B)
+                    else:
+                        _forget_effectiveness()
+        except Exception:           # anything odd (a division by zero in a calibration...): the reference
+            code = -1
+        if code < 0:
+            return self._allocate_general(yaw_moment_demand, steer_angle, last_pressure_bar, dt, steer_state,
+                                          yaw_rate_error, normal_force, lateral_force,
+                                          longitudinal_demand, lateral_demand)
+        if code == 0:
+            status, iters = "fixed", 0
+        else:
+            if fz is None:
+                util = _ZERO4
+            else:
+                # self.utilisation(): CPython's math.hypot, so here in Python
+                p0, p1, p2, p3 = last_pressure_bar
+                g0, g1, g2, g3 = self._gains
+                mu, r = self.cfg.friction, vehicle.rolling_radius
+                z0, z1, z2, z3 = fz
+                if fy is None:
+                    y0 = y1 = y2 = y3 = 0.0
+                else:
+                    y0, y1, y2, y3 = fy
+                hypot = math.hypot
+                z0, z1, z2, z3 = mu * z0, mu * z1, mu * z2, mu * z3
+                u0 = (hypot(g0 * p0 / r, y0) / z0) if z0 > 0.0 else 1.0
+                u1 = (hypot(g1 * p1 / r, y1) / z1) if z1 > 0.0 else 1.0
+                u2 = (hypot(g2 * p2 / r, y2) / z2) if z2 > 0.0 else 1.0
+                u3 = (hypot(g3 * p3 / r, y3) / z3) if z3 > 0.0 else 1.0
+                util = (1.0 if 1.0 < u0 else u0, 1.0 if 1.0 < u1 else u1,
+                        1.0 if 1.0 < u2 else u2, 1.0 if 1.0 < u3 else u3)
+            if self._solver is None:
+                self._setup()
+                if self._ext is None:          # osqp without the compiled interface: the general code
+                    return self._allocate_general(yaw_moment_demand, steer_angle, last_pressure_bar, dt,
+                                                  steer_state, yaw_rate_error, normal_force, lateral_force,
+                                                  longitudinal_demand, lateral_demand)
+            M = WBT @ WB                        # numpy's BLAS, as the general code
+            q = N2T @ vec
+            hessian(w, M, util)
+            self._fresh = False
+            ext = self._ext
+            ext.update_data_vec(q, lo_s, up_s)
+            ext.update_data_mat(Px, None, None, None)
+            ext.solve()
+            views = self._ext_views
+            info, sol = (ext.info, ext.solution) if views is None else views
+            status, iters, x = info.status, int(info.iter), sol.x
+            if x is None or clip(w, x) < 0:
+                # Never command a solver failure: the single-wheel rule is always defined
+                lo, up = w[_K.LO:_K.LO + 4].tolist(), w[_K.UP:_K.UP + 4].tolist()
+                B = B.copy()
+                pr = self._rule(yaw_moment_demand, B, np.array(lo), np.array(up), steer_state)
+                realised = (B @ pr).tolist()
+                return AllocationResult(tuple(pr.tolist()), realised[2], realised[0], tuple(lo), tuple(up),
+                                        f"fallback:{status}", iters)
+        realised = (B @ p).tolist()
+        out = w[_K.P:_K.P + 12].tolist()         # p, lo, up
+        return _result(out[0:4], realised[2], realised[0], out[4:8], out[8:12], status, iters)
+
+    def _keep_effectiveness(self, steer_angle, B):
+        global _last_effectiveness
+        _last_effectiveness = (self.vehicle, steer_angle, 0.0, (B, tuple(tuple(r) for r in B.tolist())))
+
+    def _allocate_general(self, yaw_moment_demand: float, steer_angle: float,
                  last_pressure_bar: Sequence[float], dt: float,
                  steer_state: SteerState = SteerState.NEUTRAL, yaw_rate_error: float = 0.0,
                  normal_force: Sequence[float] | None = None,

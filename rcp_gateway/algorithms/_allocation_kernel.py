@@ -1,0 +1,234 @@
+"""The float parts of ControlAllocator.allocate()'s qp path, compiled (numba, fastmath off):
+the effectiveness entries, the static and rate-limited bounds, the wheel mask, W_v B p_max
+and its -2 multiple, the weighted demand, the scaled bounds, the W_u diagonal terms, the
+Hessian entries and the exact-bound clip of the solution.
+
+The same IEEE operations in the same order as allocation.py's general code (min()/max() as
+the comparisons the builtins make; numba contracts nothing into an FMA without fastmath).
+What stays outside, in Python and numpy: cos/sin of the steering angle and math.hypot of the
+tyre utilisation (CPython's hypot is not the C library's), and the BLAS products WB' WB,
+(-2 WB)' v and the realised B p (numpy's, on arrays of the same shapes and strides as the
+general code's). Three functions, one explicit signature each, for the three stretches
+between those numpy and osqp calls:
+
+    _prepare(w, B, M, flags, s, last, fz, fy): s = (mz, cos, sin, dt, yaw-rate error,
+        fx demand, fy demand), last/fz/fy tuples of 4 plain floats, flags the bits below;
+        the effectiveness comes in M (read-only) if HAVE_B, else it is worked out. Writes B
+        (a copy of M if given), WB, N2 = -2 WB, the demand vector, lo, up (masked), lo and
+        up / p_max, the W_u scalars, and p = lo when nothing is to decide. Returns 0 (fixed:
+        every wheel pinned by its bounds), 1 (solve the QP), -1 (a non-finite input: the
+        caller takes the general code, the reference for every odd value).
+    _hessian(w, M, u): M = WB' WB, u the utilisation; writes the 10 Px entries.
+    _clip(w, x): x the solution; writes p; returns 0, or -1 if x is not finite.
+
+w is the allocator's one work array (float64, WORK_SIZE, 64-byte aligned): the slices below,
+the constants from CONST on.
+"""
+from __future__ import annotations
+
+import math
+
+try:
+    import numba
+    from numba import float64, int64, types
+except ImportError:          # pragma: no cover - numba is a dependency; without it, the general code
+    numba = None
+
+# flags (mode 0)
+HAS_FZ, HAS_FY, OVERSTEER, UNDERSTEER, HAVE_B, HAS_FXD, HAS_FYD = 1, 2, 4, 8, 16, 32, 64
+# w's layout (float64 indices); what numpy's BLAS reads starts on a 64-byte boundary
+WB, N2, VEC, P, LO, UP, LO_S, UP_S, PX, WU = 0, 16, 32, 40, 44, 48, 52, 56, 60, 70
+CONST = 80
+CONSTANTS = ("release", "build", "pmax", "friction", "margin", "radius", "g0", "g1", "g2", "g3",
+             "gf", "gr", "a", "b", "hf", "hr", "wvx0", "wvy0", "wvz0", "wvx1", "wvy1", "wvz1",
+             "zeta", "dynamic", "wfe", "calm", "urgent", "fixed", "uw", "uff", "rear_in_oversteer",
+             "cr", "sr")
+WORK_SIZE = CONST + 40
+
+
+def _prepare(w, B, M, flags, s, t1, t2, t3):
+    c = CONST
+    if True:
+        mz, cf, sf, dt, err, fxd, fyd = s
+        for v in s:
+            if not math.isfinite(v):
+                return -1
+        for k in range(4):
+            if not (math.isfinite(t1[k]) and math.isfinite(t2[k]) and math.isfinite(t3[k])):
+                return -1
+        over = (flags & 4) != 0
+        pmax = w[c + 2]
+        if flags & 16:
+            for r in range(3):
+                for j in range(4):
+                    B[r, j] = M[r, j]
+        else:
+            # effectiveness(): brake force -g p along the wheel heading; Mz = x Fy - y Fx
+            gf, gr, a, b, hf, hr = w[c + 10], w[c + 11], w[c + 12], w[c + 13], w[c + 14], w[c + 15]
+            cr, sr = w[c + 31], w[c + 32]
+            B[0, 0] = -gf * cf
+            B[0, 1] = -gf * cf
+            B[0, 2] = -gr * cr
+            B[0, 3] = -gr * cr
+            B[1, 0] = -gf * sf
+            B[1, 1] = -gf * sf
+            B[1, 2] = -gr * sr
+            B[1, 3] = -gr * sr
+            B[2, 0] = gf * (hf * cf - a * sf)
+            B[2, 1] = -gf * (hf * cf + a * sf)
+            B[2, 2] = gr * (hr * cr + b * sr)
+            B[2, 3] = -gr * (hr * cr - b * sr)
+        # _static_upper()
+        friction, margin, radius = w[c + 3], w[c + 4], w[c + 5]
+        has_fz, has_fy = (flags & 1) != 0, (flags & 2) != 0
+        for i in range(4):
+            if not has_fz:
+                t = pmax
+            else:
+                z = t2[i]
+                grip = friction * (0.0 if 0.0 > z else z)                  # max(fz, 0.0)
+                if i < 2 and over:
+                    fx_left = grip
+                else:
+                    f = t3[i] if has_fy else 0.0
+                    room = grip * grip - f * f
+                    fx_left = math.sqrt(0.0 if 0.0 > room else room)       # max(room, 0.0)
+                t = margin * fx_left * radius / w[c + 6 + i]
+                t = t if t < pmax else pmax                                # min(pmax, t)
+            w[UP + i] = t
+        if over and w[c + 30] == 0.0:
+            w[UP + 2] = 0.0
+            w[UP + 3] = 0.0
+        # _bounds(), then the wheel mask: braking against the demand only releases
+        rel = w[c + 0] * dt
+        build = w[c + 1] * dt
+        free = False
+        for i in range(4):
+            pl = t1[i]
+            st = w[UP + i]
+            low = pl - rel
+            low = 0.0 if 0.0 > low or low != low else low
+            hi = pl + build
+            hi = st if st < hi or st != st else hi
+            hi = hi if hi > low or hi != hi else low
+            if B[2, i] * mz <= 0.0:
+                hi = low
+            w[LO + i] = low
+            w[UP + i] = hi
+            if hi > low:
+                free = True
+        if not free:
+            for i in range(4):
+                w[P + i] = w[LO + i]
+            return 0
+        # W_v B p_max (3x4, C order), -2 times it, the weighted demand
+        if flags & 64:
+            wvx, wvy, wvz = w[c + 19], w[c + 20], w[c + 21]
+        else:
+            wvx, wvy, wvz = w[c + 16], w[c + 17], w[c + 18]
+        for j in range(4):
+            e0 = wvx * (B[0, j] * pmax)
+            e1 = wvy * (B[1, j] * pmax)
+            e2 = wvz * (B[2, j] * pmax)
+            w[WB + j] = e0
+            w[WB + 4 + j] = e1
+            w[WB + 8 + j] = e2
+            w[N2 + j] = -2.0 * e0
+            w[N2 + 4 + j] = -2.0 * e1
+            w[N2 + 8 + j] = -2.0 * e2
+        w[VEC] = wvx * (fxd if flags & 32 else 0.0)
+        w[VEC + 1] = wvy * (fyd if flags & 64 else 0.0)
+        w[VEC + 2] = wvz * mz
+        for i in range(4):
+            w[LO_S + i] = w[LO + i] / pmax
+            w[UP_S + i] = w[UP + i] / pmax
+        # W_u: the brake weight and the utilisation share (one k), the understeer front factor
+        if w[c + 23] != 0.0:
+            wfe = w[c + 24]
+            if wfe > 0:
+                k = abs(err) / wfe
+                k = 1.0 if 1.0 < k else k                                  # min(k, 1.0)
+            else:
+                k = 1.0
+            wb = w[c + 25] + (w[c + 26] - w[c + 25]) * k
+            share = 1.0 - k
+        else:
+            wb, share = w[c + 27], 1.0
+        w[WU] = wb
+        w[WU + 1] = w[c + 28] * share
+        w[WU + 2] = w[c + 29] if flags & 8 else 1.0
+        return 1
+
+
+def _hessian(w, M, t1):
+    c = CONST
+    if True:
+        wb, ku, front, zeta = w[WU], w[WU + 1], w[WU + 2], w[c + 22]
+        d0 = wb * (1.0 + ku * t1[0]) * front
+        d1 = wb * (1.0 + ku * t1[1]) * front
+        d2 = wb * (1.0 + ku * t1[2]) * 1.0
+        d3 = wb * (1.0 + ku * t1[3]) * 1.0
+        d0 = zeta * (d0 * d0)
+        d1 = zeta * (d1 * d1)
+        d2 = zeta * (d2 * d2)
+        d3 = zeta * (d3 * d3)
+        # H = 2 (WB' WB + zeta diag(wu^2)), its upper triangle column by column
+        w[PX] = (M[0, 0] + d0) * 2.0
+        w[PX + 1] = M[0, 1] * 2.0
+        w[PX + 2] = (M[1, 1] + d1) * 2.0
+        w[PX + 3] = M[0, 2] * 2.0
+        w[PX + 4] = M[1, 2] * 2.0
+        w[PX + 5] = (M[2, 2] + d2) * 2.0
+        w[PX + 6] = M[0, 3] * 2.0
+        w[PX + 7] = M[1, 3] * 2.0
+        w[PX + 8] = M[2, 3] * 2.0
+        w[PX + 9] = (M[3, 3] + d3) * 2.0
+        return 0
+
+
+def _clip(w, x):
+    """The exact bounds (ADMM meets them to eps)."""
+    c = CONST
+    for i in range(4):
+        if not math.isfinite(x[i]):
+            return -1
+    pmax = w[c + 2]
+    for i in range(4):
+        v = x[i] * pmax
+        low = w[LO + i]
+        hi = w[UP + i]
+        v = v if v > low or v != v else low                                # np.maximum(v, low)
+        w[P + i] = v if v < hi or v != v else hi                           # np.minimum(v, hi)
+    return 0
+
+
+_compiled = None
+
+
+def compiled():
+    """(prepare, hessian, clip), compiled on first use (or loaded from numba's cache), each for
+    its one explicit signature; None without numba."""
+    global _compiled
+    if _compiled is None and numba is not None:
+        r1, r2 = types.Array(float64, 1, "C", readonly=True), types.Array(float64, 2, "C", readonly=True)
+        a1, a2, t4 = float64[::1], float64[:, ::1], types.UniTuple(float64, 4)
+        sigs = ((_prepare, int64(a1, a2, r2, int64, types.UniTuple(float64, 7), t4, t4, t4)),
+                (_hessian, int64(a1, r2, t4)), (_clip, int64(a1, r1)))
+        try:
+            _compiled = tuple(numba.njit(sig, cache=True, fastmath=False, error_model="python")(f) for f, sig in sigs)
+        except RuntimeError:       # no writable cache location: compile without the cache
+            _compiled = tuple(numba.njit(sig, cache=False, fastmath=False, error_model="python")(f) for f, sig in sigs)
+    return _compiled
+
+
+def entry_points(dispatchers):
+    """The compiled functions' own entry points (the C wrapper that unboxes the arguments for
+    the one signature), without the dispatcher's type matching: the caller passes exactly the
+    signature's types. The dispatchers themselves where numba does not expose them."""
+    out = []
+    for d in dispatchers:
+        try:
+            out.append(d.overloads[d.signatures[0]].entry_point)
+        except (AttributeError, IndexError, KeyError):
+            out.append(d)
+    return tuple(out)
