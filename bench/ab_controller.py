@@ -2,7 +2,8 @@
 replayed through each tree's controllers; one worker process per tree, the replays alternating
 between them (old, new, then new, old, ...) so both see the same minutes of a shared machine.
 Per replay the median step by the wall clock (perf_counter) and in CPU time (thread_time), for
-all steps and for the intervening ones; printed: the median of those over the replays, old ->
+all steps, for the intervening ones and (wall clock) for the others (a record whose ESC
+intervenes in more than half its steps has an intervening step as its median of all); printed: the median of those over the replays, old ->
 new. Each worker also digests every command (pressures, mode, steer state, demand, fault, motor
 torque, every diagnostic as repr) before and after the timed replays: the two trees' controllers
 must give the same commands, bit for bit.
@@ -93,6 +94,7 @@ for line in sys.stdin:
         wall.append(pc() - t0); cpu.append(tt() - c0)
     a = act[key]
     print(json.dumps({"wall": med(wall), "wall_act": med([x for x, y in zip(wall, a) if y]),
+                      "wall_idle": med([x for x, y in zip(wall, a) if not y]),
                       "cpu": med(cpu), "cpu_act": med([x for x, y in zip(cpu, a) if y])}), flush=True)
 '''
 
@@ -140,7 +142,8 @@ bad = 0
 for key in keys:
     o, n = res[key]["old"], res[key]["new"]
     cells = []
-    for f, label in (("wall", "wall"), ("wall_act", "wall intervening"), ("cpu", "CPU"), ("cpu_act", "CPU intervening")):
+    for f, label in (("wall", "wall"), ("wall_idle", "wall not intervening"), ("wall_act", "wall intervening"),
+                     ("cpu", "CPU"), ("cpu_act", "CPU intervening")):
         a, b = med([x[f] for x in o]), med([x[f] for x in n])
         cells.append(f"{label} {a:.1f} -> {b:.1f} ({a / b:.2f}x)")
     io, inn = info["old"][key], info["new"][key]

@@ -380,3 +380,29 @@ def test_a_replay_with_the_general_screening_loop_gives_the_same_commands(vehicl
 
     monkeypatch.setattr(C, "screen_inputs", general_screen)
     assert run() == fast
+
+
+# -- the release of a controller that has released ---------------------------------------------
+
+@pytest.mark.parametrize("name", ["yaw-rate", "lateral-force"])
+@pytest.mark.parametrize("rate", [600.0, 0.0, -400.0, math.nan])
+@pytest.mark.parametrize("pmax", [None, 0.0, -1.0, math.nan])
+def test_the_released_shortcut_is_the_general_release(vehicle, name, rate, pmax):
+    veh = vehicle if pmax is None else dataclasses.replace(vehicle, max_pressure_bar=pmax)
+    fast, general = make_controller(name, veh), make_controller(name, veh)
+    for c in (fast, general):
+        c.allocator.cfg = dataclasses.replace(c.allocator.cfg, release_rate_bar_per_s=rate)
+    inp = EscInputs(0.0, 0.0, 0.0, 0.0, (20.0,) * 4, (0.0,) * 4, (0.0,) * 4, (5000.0,) * 4, None)
+    for k in range(40):
+        if k % 10 == 0:     # the shortcut's tuple against an equal one (the general path)
+            fast._pressure = C._RELEASED
+            general._pressure = tuple([0.0] * 4)
+        if k % 10 == 5:     # -0.0 is not released: the general path in both
+            fast._pressure = general._pressure = (-0.0, 0.0, 0.0, 0.0)
+        a, b = fast.step(inp, 0.005), general.step(inp, 0.005)
+        assert same(fast._pressure, general._pressure)
+        assert (a.target_pressure_bar, a.control_mode, a.active, a.steer_state, a.fault) == \
+            (b.target_pressure_bar, b.control_mode, b.active, b.steer_state, b.fault)
+        assert same(a.target_pressure_bar, b.target_pressure_bar)
+        assert [(k, bits(v)) for k, v in a.diagnostics.items()] == \
+            [(k, bits(v)) for k, v in b.diagnostics.items()]

@@ -197,7 +197,7 @@ class _EscBase:
         self._active = False
         self._confirm = 0.0
         self._on_time = 0.0
-        self._pressure = (0.0, 0.0, 0.0, 0.0)
+        self._pressure = _RELEASED
         self._trigger = 0.0
         self._straight = 0.0              # s the steering has been inside the straight band
         self._since_turn_in = math.inf    # s since it left the band after straight driving
@@ -358,12 +358,21 @@ class _EscBase:
             self._after_allocation(demand, unsat, dt)
         else:
             rel = self.allocator.cfg.release_rate_bar_per_s * dt
-            p0, p1, p2, p3 = self._pressure
-            p0, p1, p2, p3 = p0 - rel, p1 - rel, p2 - rel, p3 - rel
-            # max(0.0, p) written out (what builtin max does: the later one only if greater)
-            pressure = (p0 if p0 > 0.0 else 0.0, p1 if p1 > 0.0 else 0.0,
-                        p2 if p2 > 0.0 else 0.0, p3 if p3 > 0.0 else 0.0)
-        pressure = _clamp4(pressure, v.max_pressure_bar)
+            pressure = self._pressure
+            if pressure is _RELEASED and not rel < 0.0 and not v.max_pressure_bar < 0.0:
+                # Released already: 0.0 - rel is no more than 0 (or NaN), max(0.0, .) 0.0, and
+                # _clamp4 keeps 0.0 below a p_max that is not negative: the same four zeros
+                pressure = _RELEASED
+            else:
+                p0, p1, p2, p3 = pressure
+                p0, p1, p2, p3 = p0 - rel, p1 - rel, p2 - rel, p3 - rel
+                # max(0.0, p) written out (what builtin max does: the later one only if greater)
+                pressure = (p0 if p0 > 0.0 else 0.0, p1 if p1 > 0.0 else 0.0,
+                            p2 if p2 > 0.0 else 0.0, p3 if p3 > 0.0 else 0.0)
+        if pressure is not _RELEASED:
+            pressure = _clamp4(pressure, v.max_pressure_bar)
+            if pressure == _RELEASED and _positive_zeros(pressure):
+                pressure = _RELEASED
         self._pressure = pressure
         if blender is not None and not self._active:
             # no intervention: the machines go to zero torque at once (their own rate limit
@@ -400,6 +409,14 @@ class _EscBase:
 
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         raise NotImplementedError
+
+
+_RELEASED = (0.0, 0.0, 0.0, 0.0)     # the pressures of a controller that has released (this object)
+
+
+def _positive_zeros(p) -> bool:
+    """All four are +0.0 (== 0.0 holds for -0.0 too)."""
+    return all(math.copysign(1.0, x) > 0.0 for x in p)
 
 
 def _clamp4(pressure, pmax: float) -> tuple[float, float, float, float]:
