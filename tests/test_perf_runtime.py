@@ -292,3 +292,67 @@ def test_columns_split_the_rows_as_the_per_signal_arrays_had_them():
     assert cols["b"].tobytes() == array("d", [-0.0, math.inf]).tobytes()
     assert cols["c"].tobytes() == array("d", [math.nan, 0.0]).tobytes()
     assert _columns(array("d"), keys) == {k: array("d") for k in keys}
+
+
+# -- logs.reader: LogRead.__iter__'s common cases written in, against _check and _judge always ----
+
+def _iter_reference(self):
+    """LogRead.__iter__ as it was: _check and _judge for every frame."""
+    if self._iterated:
+        raise RuntimeError(f"{self.path}: a LogRead is read once; call read_log() again")
+    self._iterated = True
+    raw = self._candump_messages() if self.format == ".log" else self._text_messages()
+    held = None
+    held_line = None
+    for msg in raw:
+        if not self._check(msg):
+            continue
+        self.frames += 1
+        if held is not None:
+            yield self._judge(held, held_line, msg)
+        held, held_line = msg, self._where_line
+    if held is not None:
+        yield self._judge(held, held_line, None)
+    if self.frames == 0:
+        self._where_line = None
+        self._problem("empty", "file is empty" if self.size == 0 else "no CAN frames in the file",
+                      frame_index=None)
+
+
+def _timing_log(rng: random.Random, n: int) -> str:
+    """candump lines whose times exercise every rule (outliers, restarts, gaps, running back,
+    NaN and inf, equal and -0.0 times) and whose frames every test of _check."""
+    out, t = [], 0.0
+    for _ in range(n):
+        t += rng.choice((0.001, 0.001, 0.0, 0.00999, 0.01, 0.01001, -0.002, 1.5, -3.0))
+        u = rng.random()
+        stamp = (f"{t:.6f}" if u > 0.04 else rng.choice(("nan", "inf", "-0.0", "0.0", f"{t + 0.5:.6f}")))
+        fid = rng.choice(("0C0", "0D0", "3B0", "7FF", "12345678", "800", "20000080"))
+        data = rng.randbytes(rng.choice((0, 2, 8, 8, 8))).hex().upper()
+        frame = rng.choice((f"{fid}#{data}", f"{fid}#{data}", f"{fid}#R", f"{fid}##1{data}", f"{fid}#{data}0"))
+        out.append(f"({stamp}) vcan0 {frame}{rng.choice((' R', ' T', ''))}\n")
+    return "".join(out)
+
+
+def test_log_read_fast_iteration_is_check_and_judge_for_every_frame(tmp_path, monkeypatch):
+    from rcp_gateway.logs import reader
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+
+    def run(path):
+        log = reader.read_log(path)
+        msgs = [[repr(getattr(m, s)) for s in slots] for m in log]
+        return (msgs, [p.to_dict() for p in log.problems], log.problem_count, dict(log.problems_by_kind),
+                log.frames, repr(log.first_timestamp), repr(log.last_timestamp), repr(log._out_prev))
+    rng = random.Random(17)
+    kinds = set()
+    for k in range(5):
+        p = tmp_path / f"t{k}.log"
+        p.write_text(_timing_log(rng, 4000), encoding="utf-8")
+        new = run(p)
+        with monkeypatch.context() as m:
+            m.setattr(reader.LogRead, "__iter__", _iter_reference)
+            old = run(p)
+        assert new == old, p.name
+        kinds |= set(new[3])
+    assert {"bad_timestamp", "bad_id", "dlc_mismatch", "non_monotonic", "time_gap", "time_outlier",
+            "time_restart"} <= kinds, kinds

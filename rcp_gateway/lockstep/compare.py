@@ -420,9 +420,10 @@ class CountingSource:
             raise
         if not frames:
             self.ignored += 1
+        delivered, update = self.delivered, self.latest.update
         for fr in frames:
-            self.delivered[fr.name] += 1
-            self.latest.update(fr.values)
+            delivered[fr.name] += 1
+            update(fr.values)
         return frames
 
 

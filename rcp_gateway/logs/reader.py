@@ -202,11 +202,31 @@ class LogRead:
         held = None               # one frame of look-ahead: an outlier is known by its successor
         held_line = None
         for msg in raw:
-            if not self._check(msg):
-                continue
+            # _check's common case first: a finite float time, a classic 11-bit data frame
+            # whose data fills its DLC (<= 8) passes every test of _check; any other frame is
+            # judged there (tests/test_perf_runtime.py: the same frames, the same problems)
+            t = msg.timestamp
+            if not (t.__class__ is float and t - t == 0.0
+                    and not (msg.is_error_frame or msg.is_extended_id or msg.is_fd or msg.is_remote_frame)
+                    and 0 <= msg.arbitration_id <= 0x7FF and len(msg.data) == msg.dlc <= 8):
+                if not self._check(msg):
+                    continue
             self.frames += 1
             if held is not None:
-                yield self._judge(held, held_line, msg)
+                # _judge's common case written in: no later than OUTLIER_S after the running
+                # maximum and not before it, no time rule applies (none of its tests holds)
+                prev = self._out_prev
+                ht = held.timestamp + self._shift
+                if prev is not None and 0.0 <= ht - prev <= OUTLIER_S:
+                    last = self.last_timestamp
+                    if last is None or ht > last:
+                        self.last_timestamp = ht
+                    held.timestamp = ht
+                    if ht > prev:
+                        self._out_prev = ht
+                    yield held
+                else:
+                    yield self._judge(held, held_line, msg)
             held, held_line = msg, self._where_line
         if held is not None:
             yield self._judge(held, held_line, None)

@@ -213,7 +213,16 @@ class Gateway:
         bus_fault = self.bus_health.poll(self.bus, now)
         inputs = self.snapshot.inputs(now)
         period = self._period
-        dt = period if self._last_t is None else min(max(now - self._last_t, 0.25 * period), 4 * period)
+        if self._last_t is None:
+            dt = period
+        else:
+            # min(max(now - last, 0.25 period), 4 period) written out: builtin max keeps its
+            # first argument unless the second is greater, min unless it is smaller (NaN too)
+            dt, lo, hi = now - self._last_t, 0.25 * period, 4 * period
+            if lo > dt:
+                dt = lo
+            if hi < dt:
+                dt = hi
         self._last_t = now
         if self.xcp is not None:   # XCP commands, then calibration applied at this boundary
             self.xcp.before_step(self, now)
@@ -263,7 +272,8 @@ class Gateway:
         self._overflow = False
         # (what every frame needs, looked up once per cycle: ~8.5 frames a cycle)
         recv, xcp, counters, channel = self.bus.recv, self.xcp, self.counters, self._channel
-        arrival, frames_of, update = self._arrival, self._frames_of, self.snapshot.update
+        frames_of, update, bus_time = self._frames_of, self.snapshot.update, self._bus_time
+        lo = -math.inf if lower is None else lower       # (_arrival's bound, once per drain)
         for _ in range(self._drain_limit):
             try:
                 msg = recv(timeout=0.0)
@@ -280,7 +290,13 @@ class Gateway:
             if xcp is not None and xcp.take(msg):
                 continue               # XCP master -> slave: not a DBC frame
             counters.frames_received += 1
-            t = arrival(msg, lower, now)
+            # t = self._arrival(msg, lower, now), written in (the same tests in the same order)
+            ts = msg.timestamp
+            t = bus_time(ts) if bus_time is not None else ts
+            if not t >= lo:          # also NaN
+                t = lo
+            elif not t <= now:
+                t = now
             if msg.is_error_frame:             # the controller reports a bus error (still rejected below)
                 self.bus_health.error_frame(msg, t)
                 self._bus_error = True
@@ -331,15 +347,30 @@ class Gateway:
             implausible = sorted(f for f in stale if f in INPUT_FAULTS
                                  and INPUT_FAULTS[f].status_bit in (IMPLAUSIBLE_BIT, INCONSISTENT_BIT))
             return passive_command(implausible[0] if implausible else command.fault or sorted(stale)[0])
-        # (loops, not all() over a generator: the same tests in the same order, every cycle)
+        # (loops, not all() over a generator: the same tests in the same order, every cycle;
+        # a 4-tuple's written out, the same tests in the same order)
         pmax, isfinite = self.max_pressure_bar, math.isfinite
-        for p in command.target_pressure_bar:
-            if not (isfinite(p) and 0.0 <= p <= pmax):
+        tp = command.target_pressure_bar
+        if tp.__class__ is tuple and len(tp) == 4:
+            p0, p1, p2, p3 = tp
+            if not (isfinite(p0) and 0.0 <= p0 <= pmax and isfinite(p1) and 0.0 <= p1 <= pmax
+                    and isfinite(p2) and 0.0 <= p2 <= pmax and isfinite(p3) and 0.0 <= p3 <= pmax):
                 return passive_command("controller_output_invalid")
+        else:
+            for p in tp:
+                if not (isfinite(p) and 0.0 <= p <= pmax):
+                    return passive_command("controller_output_invalid")
         tmax = self.max_motor_torque
-        for t in command.motor_torque:
-            if not (isfinite(t) and -tmax <= t <= tmax):
+        mt = command.motor_torque
+        if mt.__class__ is tuple and len(mt) == 4:
+            t0, t1, t2, t3 = mt
+            if not (isfinite(t0) and -tmax <= t0 <= tmax and isfinite(t1) and -tmax <= t1 <= tmax
+                    and isfinite(t2) and -tmax <= t2 <= tmax and isfinite(t3) and -tmax <= t3 <= tmax):
                 return passive_command("controller_output_invalid")   # also: torque on a car without machines
+        else:
+            for t in mt:
+                if not (isfinite(t) and -tmax <= t <= tmax):
+                    return passive_command("controller_output_invalid")   # also: torque on a car without machines
         return command
 
     def _motor_message(self, command: EscCommand, now: float) -> can.Message:
