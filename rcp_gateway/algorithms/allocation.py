@@ -89,12 +89,17 @@ _RESULT_PLAIN = not hasattr(AllocationResult, "__post_init__") and not hasattr(A
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
 
-def _result(p, yaw, fx, lo, up, status, iters, _new=object.__new__, _set=object.__setattr__):
+_new, _setattr = object.__new__, object.__setattr__
+
+
+def _result(p, yaw, fx, lo, up, status, iters):
+    """AllocationResult(tuple(p), yaw, fx, tuple(lo), tuple(up), status, iters), as allocate()
+    builds it (tests/test_perf_alloc.py compares the two)."""
     if not _RESULT_PLAIN:
         return AllocationResult(tuple(p), yaw, fx, tuple(lo), tuple(up), status, iters)
     r = _new(AllocationResult)
-    _set(r, "__dict__", {"pressure_bar": tuple(p), "yaw_moment": yaw, "longitudinal_force": fx,
-                         "lower_bar": tuple(lo), "upper_bar": tuple(up), "status": status, "iterations": iters})
+    _setattr(r, "__dict__", {"pressure_bar": tuple(p), "yaw_moment": yaw, "longitudinal_force": fx,
+                             "lower_bar": tuple(lo), "upper_bar": tuple(up), "status": status, "iterations": iters})
     return r
 
 
@@ -383,11 +388,10 @@ class ControlAllocator:
                                           longitudinal_demand, lateral_demand)
         prepare, hessian, clip, w, WB, WBT, N2T, vec, p, lo_s, up_s, Px, B = fast
         fz, fy, fxd, fyd = normal_force, lateral_force, longitudinal_demand, lateral_demand
-        # plain floats only (a numpy scalar, an int, a list... keeps its own arithmetic there)
+        # plain floats only (a numpy scalar, an int, a list... keeps its own arithmetic there).
+        # The last pressures the general code takes through float() anyway: any tuple of 4
+        # numbers numba's unboxing takes (the same __float__), anything else raises in it.
         if (type(yaw_moment_demand) is not float or type(dt) is not float or type(yaw_rate_error) is not float
-                or type(last_pressure_bar) is not tuple or len(last_pressure_bar) != 4
-                or not (type(last_pressure_bar[0]) is type(last_pressure_bar[1]) is type(last_pressure_bar[2])
-                        is type(last_pressure_bar[3]) is float)
                 or (fz is not None and (type(fz) is not tuple or len(fz) != 4
                                         or not type(fz[0]) is type(fz[1]) is type(fz[2]) is type(fz[3]) is float))
                 or (fy is not None and (fz is None or type(fy) is not tuple or len(fy) != 4
@@ -438,6 +442,7 @@ class ControlAllocator:
             else:
                 # self.utilisation(): CPython's math.hypot, so here in Python
                 p0, p1, p2, p3 = last_pressure_bar
+                p0, p1, p2, p3 = float(p0), float(p1), float(p2), float(p3)
                 g0, g1, g2, g3 = self._gains
                 mu, r = self.cfg.friction, vehicle.rolling_radius
                 z0, z1, z2, z3 = fz
@@ -479,8 +484,15 @@ class ControlAllocator:
                 return AllocationResult(tuple(pr.tolist()), realised[2], realised[0], tuple(lo), tuple(up),
                                         f"fallback:{status}", iters)
         realised = (B @ p).tolist()
-        out = w[_K.P:_K.P + 12].tolist()         # p, lo, up
-        return _result(out[0:4], realised[2], realised[0], out[4:8], out[8:12], status, iters)
+        p0, p1, p2, p3, l0, l1, l2, l3, u0, u1, u2, u3 = w[_K.P:_K.P + 12].tolist()
+        if not _RESULT_PLAIN:
+            return AllocationResult((p0, p1, p2, p3), realised[2], realised[0], (l0, l1, l2, l3),
+                                    (u0, u1, u2, u3), status, iters)
+        res = _new(AllocationResult)
+        _setattr(res, "__dict__", {"pressure_bar": (p0, p1, p2, p3), "yaw_moment": realised[2],
+                                   "longitudinal_force": realised[0], "lower_bar": (l0, l1, l2, l3),
+                                   "upper_bar": (u0, u1, u2, u3), "status": status, "iterations": iters})
+        return res
 
     def _keep_effectiveness(self, steer_angle, B):
         global _last_effectiveness
