@@ -406,3 +406,43 @@ def test_the_released_shortcut_is_the_general_release(vehicle, name, rate, pmax)
         assert same(a.target_pressure_bar, b.target_pressure_bar)
         assert [(k, bits(v)) for k, v in a.diagnostics.items()] == \
             [(k, bits(v)) for k, v in b.diagnostics.items()]
+
+
+# -- the yaw row of the effectiveness ----------------------------------------------------------
+
+def test_the_yaw_row_is_effectiveness_bit_for_bit(vehicle):
+    from rcp_gateway.algorithms.allocation import effectiveness
+    other = dataclasses.replace(vehicle, track_front=1.1 * vehicle.track_front, rolling_radius=0.4)
+    rnd = random.Random(3)
+    angles = [0.0, -0.0, 1e-300, -1e-300, math.pi, -math.pi / 2, 1e6, math.inf, math.nan] + \
+             [rnd.uniform(-1.0, 1.0) for _ in range(3000)] + [rnd.gauss(0, 1e-3) for _ in range(500)]
+    for i, d in enumerate(angles):
+        v = other if i % 5 == 0 else vehicle
+        try:
+            want = effectiveness(v, d)[2].tolist()
+        except ValueError as err:             # math.cos(inf): both raise the same
+            with pytest.raises(ValueError, match=str(err)):
+                C._yaw_row(v, d)
+            continue
+        assert [bits(x) for x in C._yaw_row(v, d)] == [bits(x) for x in want], d
+
+
+def test_the_moment_capacity_is_unchanged_by_effectiveness_kept_or_not(vehicle):
+    """The capacity no longer asks effectiveness() (the allocation works its matrix out itself):
+    it is the sum over effectiveness()'s yaw row whatever effectiveness() kept before (a +0.0
+    angle kept serves a -0.0 one there)."""
+    from rcp_gateway.algorithms import allocation as A
+    ctrl = make_controller("yaw-rate", vehicle)
+    fz, fy = (5000.0, 6000.0, 4000.0, 4500.0), (3000.0, 3500.0, 2000.0, 2500.0)
+    for d in (0.0, -0.0, 0.05, -0.2):
+        for kept in (None, 0.0, -0.0, d, 0.3):
+            for state in (SteerState.OVERSTEER, SteerState.UNDERSTEER):
+                if kept is not None:
+                    A.effectiveness(vehicle, kept)
+                cap = ctrl._moment_capacity(1.0, d, state, fz, fy)
+                up = ctrl.allocator._static_upper(state, fz, fy)
+                eff = A.effectiveness(vehicle, d)[2].tolist()
+                want = 0.0
+                for e, u in zip(eff, up):
+                    want += max(0.0, 1.0 * e) * u
+                assert bits(cap) == bits(float(want))

@@ -276,7 +276,7 @@ class _EscBase:
         """Largest |Mz| the brakes can give in direction `sign` (position limits, tyre bound,
         no rate limit): the saturation the back-calculation unwinds against."""
         up = self.allocator._static_upper(steer_state, fz, fy)  # static_upper()'s list, not its array
-        eff = effectiveness(self.vehicle, delta)[2].tolist()
+        eff = _yaw_row(self.vehicle, delta)        # effectiveness(self.vehicle, delta)[2].tolist()
         # Plain floats (numpy's scalars cost more than the work): sum(max(0, sign e) u) summed
         # left to right from 0.0, as sum() did over the numpy scalars: the same roundings.
         cap = 0.0
@@ -417,6 +417,30 @@ _RELEASED = (0.0, 0.0, 0.0, 0.0)     # the pressures of a controller that has re
 def _positive_zeros(p) -> bool:
     """All four are +0.0 (== 0.0 holds for -0.0 too)."""
     return all(math.copysign(1.0, x) > 0.0 for x in p)
+
+
+_yaw_row_constants: tuple | None = None
+
+
+def _yaw_row(vehicle: ControllerVehicleParams, steer_angle: float) -> tuple[float, float, float, float]:
+    """effectiveness(vehicle, steer_angle)[2].tolist(): the yaw moment per bar at each wheel, the
+    same expressions as allocation._effectiveness's third row (rear steer angle 0.0), in plain
+    floats without building the 3x4 array (the allocation builds its own; tests/test_perf_ctrl.py
+    holds this to effectiveness() bit for bit). The sign of a zero angle cannot show here (it
+    only meets the front lever's a * sin, added to a track term that is not zero)."""
+    global _yaw_row_constants
+    c = _yaw_row_constants
+    if c is None or c[0] is not vehicle:
+        v = vehicle
+        a, b = v.cg_to_front_axle, v.cg_to_rear_axle
+        hf, hr = 0.5 * v.track_front, 0.5 * v.track_rear
+        gf = v.torque_per_bar_front / v.rolling_radius
+        gr = v.torque_per_bar_rear / v.rolling_radius
+        cr, sr = math.cos(0.0), math.sin(0.0)
+        c = _yaw_row_constants = (v, a, hf, gf, -gf, gr * (hr * cr + b * sr), -gr * (hr * cr - b * sr))
+    _, a, hf, gf, ngf, rear_left, rear_right = c
+    cf, sf = math.cos(steer_angle), math.sin(steer_angle)
+    return (gf * (hf * cf - a * sf), ngf * (hf * cf + a * sf), rear_left, rear_right)
 
 
 def _clamp4(pressure, pmax: float) -> tuple[float, float, float, float]:
