@@ -356,3 +356,62 @@ def test_log_read_fast_iteration_is_check_and_judge_for_every_frame(tmp_path, mo
         kinds |= set(new[3])
     assert {"bad_timestamp", "bad_id", "dlc_mismatch", "non_monotonic", "time_gap", "time_outlier",
             "time_restart"} <= kinds, kinds
+
+
+# -- gateway: the status frame's clamps and the output check written out --------------------------
+
+def _gateway():
+    from rcp_gateway.lockstep.compare import LogBus
+    from rcp_gateway.runtime.clock import SimulatedClock
+    from rcp_gateway.runtime.gateway import Gateway, GatewayConfig
+    from rcp_gateway.wire.codec import Codec
+    return Gateway(LogBus(), Codec(), GatewayConfig(algorithm="yaw-rate"), SimulatedClock())
+
+
+def test_status_values_clamp_as_clamp_did():
+    from dataclasses import replace
+    from rcp_gateway.algorithms.interface import passive_command
+    from rcp_gateway.runtime.gateway import BUS_FAULTS, _clamp
+    gw = _gateway()
+    seen = []
+    gw.codec.message = lambda name, values, t: seen.append(values)
+    extremes = (-1e12, -1e4, -0.0, 0.0, 1.5, 1e4, 1e12, math.inf, -math.inf, math.nan)
+    for fault in (None, "yaw_rate_stale", *BUS_FAULTS):
+        for y in extremes:
+            for late in extremes:
+                cmd = replace(passive_command(fault), yaw_moment_demand=y)
+                gw._status_message(cmd, frozenset(), late, 1.0)
+                v = seen[-1]
+                assert _bits(v["yaw_moment_demand"]) == _bits(_clamp(y, gw._yaw_moment_range))
+                assert _bits(v["cycle_lateness"]) == _bits(_clamp(late, gw._lateness_range))
+                assert v["fault_invalid_input"] == int(fault not in (None, *BUS_FAULTS))
+    gw.bus.shutdown()
+
+
+def test_output_check_of_four_tuples_is_the_loop():
+    from dataclasses import replace
+    from rcp_gateway.algorithms.interface import passive_command
+    gw = _gateway()
+    pmax = gw.max_pressure_bar
+
+    class Fixed:
+        name, required_inputs = "fixed", frozenset()
+
+        def __init__(self, cmd):
+            self.cmd = cmd
+
+        def step(self, inputs, dt):
+            return self.cmd
+    vals = (0.0, -0.0, 1.0, pmax, pmax + 1e-9, -1e-9, math.nan, math.inf)
+    inputs = gw.snapshot.inputs(0.0)
+    inputs = replace(inputs, faults=frozenset())
+    rng = random.Random(18)
+    for _ in range(3000):
+        p = tuple(rng.choice(vals) for _ in range(4))
+        m = tuple(rng.choice((0.0, -0.0, 1.0, math.nan)) for _ in range(4))
+        cmd = replace(passive_command(), target_pressure_bar=p, motor_torque=m)
+        fast = gw._step_safely(Fixed(cmd), inputs, 0.005)
+        slow = gw._step_safely(Fixed(replace(cmd, target_pressure_bar=list(p), motor_torque=list(m))), inputs, 0.005)
+        ok = all(math.isfinite(x) and 0.0 <= x <= pmax for x in p) and all(x == 0.0 for x in m)
+        assert (fast is cmd) == ok and (fast.fault == slow.fault if not ok else slow.fault is None)
+    gw.bus.shutdown()

@@ -60,6 +60,10 @@ _STATUS_TEMPLATE = dict.fromkeys(("algorithm", "esc_active", "steer_state", "cyc
                                   "cycle_lateness", *FAULT_NAMES), 0)
 
 
+# command faults that do not set GW_Fault_InvalidInput (no fault; the bus faults: fault_bus_error)
+_NOT_INVALID_INPUT = (None, *BUS_FAULTS)
+
+
 def is_link_down(err: can.CanError) -> bool:
     return getattr(err, "error_code", None) in LINK_DOWN_ERRNOS
 
@@ -398,7 +402,7 @@ class Gateway:
                 values[bit] = 1
             else:
                 unnamed = True    # a fault without a bit of its own must not crash the cycle
-        values["fault_invalid_input"] = int((command.fault not in (None, *BUS_FAULTS)
+        values["fault_invalid_input"] = int((command.fault not in _NOT_INVALID_INPUT
                                              and not input_faults) or unnamed)   # those: fault_bus_error
         values["fault_overrun"] = int(overrun)
         values["fault_bus_error"] = int(self._bus_error or self._overflow or self.bus_health.state is not None)
@@ -407,8 +411,15 @@ class Gateway:
         values["esc_active"] = int(command.active)
         values["steer_state"] = int(command.steer_state)
         values["cycle_counter"] = self.counters.cycles % 65536
-        values["yaw_moment_demand"] = _clamp(command.yaw_moment_demand, self._yaw_moment_range)
-        values["cycle_lateness"] = _clamp(lateness, self._lateness_range)
+        # _clamp(x, (lo, hi)) written out: max(x, lo) keeps x unless lo > x, min(m, hi) keeps m
+        # unless hi < m (NaN stays NaN, as there)
+        lo, hi = self._yaw_moment_range
+        x = command.yaw_moment_demand
+        x = lo if lo > x else x
+        values["yaw_moment_demand"] = hi if hi < x else x
+        lo, hi = self._lateness_range
+        x = lo if lo > lateness else lateness
+        values["cycle_lateness"] = hi if hi < x else x
         return self.codec.message(STATUS_FRAME, values, now)
 
     def send(self, msg: can.Message) -> None:
