@@ -52,8 +52,9 @@ def main() -> None:
         st = {}
         for tag, m in mods.items():
             st[tag] = {"alloc": m.ControlAllocator(veh), "last": (0.0,) * 4,
-                       "blend": m.BlendedAllocator(motors, None, 0.005), "res": [], "bres": [],
-                       "wall": [], "cpu": [], "bwall": [], "bcpu": []}
+                       "rule": m.ControlAllocator(veh, m.AllocationConfig(method="rule")), "rlast": (0.0,) * 4,
+                       "blend": m.BlendedAllocator(motors, None, 0.005), "res": [], "bres": [], "rres": [],
+                       "wall": [], "cpu": [], "bwall": [], "bcpu": [], "rwall": []}
             st[tag]["state"] = st[tag]["blend"].initial_state()
         for start in range(0, len(seq), a.block):
             for tag in (("old", "new") if (start // a.block) % 2 == 0 else ("new", "old")):
@@ -65,16 +66,24 @@ def main() -> None:
                     t1 = time.perf_counter(); c1 = time.thread_time()
                     s["wall"].append(t1 - t0); s["cpu"].append(c1 - c0); s["res"].append(r)
                     s["last"] = r.pressure_bar
+                    t0 = time.perf_counter()
+                    r = s["rule"].allocate(mz, steer, s["rlast"], 0.005, ss, yaw_rate_error=err, normal_force=fz,
+                                           lateral_force=fy)
+                    s["rwall"].append(time.perf_counter() - t0); s["rres"].append(r)
+                    s["rlast"] = r.pressure_bar
                     c0 = time.thread_time(); t0 = time.perf_counter()
                     b, s["state"] = blend.step(s["state"], mz, steer, err)
                     t1 = time.perf_counter(); c1 = time.thread_time()
                     s["bwall"].append(t1 - t0); s["bcpu"].append(c1 - c0); s["bres"].append(b)
-        med = {tag: {k: float(np.median(s[k][100:])) * 1e6 for k in ("wall", "cpu", "bwall", "bcpu")} for tag, s in st.items()}
+        med = {tag: {k: float(np.median(s[k][100:])) * 1e6 for k in ("wall", "cpu", "bwall", "bcpu", "rwall")} for tag, s in st.items()}
         same = repr([r.__dict__ for r in st["old"]["res"]]) == repr([r.__dict__ for r in st["new"]["res"]])
+        rsame = repr([r.__dict__ for r in st["old"]["rres"]]) == repr([r.__dict__ for r in st["new"]["rres"]])
         bsame = repr([r.__dict__ for r in st["old"]["bres"]]) == repr([r.__dict__ for r in st["new"]["bres"]])
         o, n = med["old"], med["new"]
         print(f"round {rnd + 1}: allocate() median {o['wall']:6.1f} -> {n['wall']:6.1f} us (ratio {n['wall'] / o['wall']:.3f}), "
               f"CPU {o['cpu']:6.1f} -> {n['cpu']:6.1f} us ({n['cpu'] / o['cpu']:.3f}), results {'IDENTICAL' if same else 'DIFFERENT'}; "
+              f"rule {o['rwall']:6.1f} -> {n['rwall']:6.1f} us ({n['rwall'] / o['rwall']:.3f}), "
+              f"results {'IDENTICAL' if rsame else 'DIFFERENT'}; "
               f"blended step() {o['bwall']:6.1f} -> {n['bwall']:6.1f} us ({n['bwall'] / o['bwall']:.3f}), "
               f"CPU {o['bcpu']:6.1f} -> {n['bcpu']:6.1f} us ({n['bcpu'] / o['bcpu']:.3f}), results {'IDENTICAL' if bsame else 'DIFFERENT'}",
               flush=True)

@@ -106,18 +106,26 @@ def test_fast_path_is_bit_identical_to_the_general_code(seed):
     assert {"solved", "fixed"} <= statuses
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_rule_method_on_the_compiled_bounds_is_bit_identical(seed):
+    statuses = _run_both(ControllerVehicleParams.from_toml(), AllocationConfig(method="rule"), seed)
+    assert {"rule", "fixed"} <= statuses
+
+
 @pytest.mark.parametrize("name,cfg", [
     ("suv_thesis_rigid.toml", AllocationConfig(utilisation_weight=0.0)),
     ("suv_thesis.toml", AllocationConfig(dynamic=False, rear_in_oversteer=True)),
     ("compact_brake_blending.toml", AllocationConfig(weight_full_error=0.0, eps=1e-7, max_iter=30)),
     ("suv_thesis.toml", AllocationConfig(build_rate_bar_per_s=1e7, release_rate_bar_per_s=1e7)),
+    ("suv_thesis.toml", AllocationConfig(method="rule", rear_in_oversteer=True)),
 ])
 def test_fast_path_is_bit_identical_for_other_cars_and_calibrations(name, cfg):
     _run_both(ControllerVehicleParams.from_toml(VEHICLES / name), cfg, seed=5, n=800)
 
 
-def test_fast_path_is_bit_identical_where_the_floats_overflow():
-    _run_both(ControllerVehicleParams.from_toml(), AllocationConfig(), seed=7, n=800, extreme=True)
+@pytest.mark.parametrize("method", ["qp", "rule"])
+def test_fast_path_is_bit_identical_where_the_floats_overflow(method):
+    _run_both(ControllerVehicleParams.from_toml(), AllocationConfig(method=method), seed=7, n=800, extreme=True)
 
 
 def test_odd_inputs_take_the_general_code_with_its_results_and_errors():
@@ -162,7 +170,6 @@ def test_odd_inputs_take_the_general_code_with_its_results_and_errors():
 def test_a_calibration_with_an_int_keeps_to_the_general_code():
     v = ControllerVehicleParams.from_toml()
     assert ControlAllocator(v, AllocationConfig(zeta=1))._fast is None
-    assert ControlAllocator(v, AllocationConfig(method="rule"))._fast is None
     fast, general = ControlAllocator(v), ControlAllocator(v, AllocationConfig(friction=1))
     assert fast._fast is not None and general._fast is None
     a = fast.allocate(3000.0, 0.05, (0.0,) * 4, 0.005, SteerState.UNDERSTEER, normal_force=(5e3,) * 4)

@@ -186,15 +186,14 @@ class ControlAllocator:
                     for fy, w in ((False, 0.0), (True, cfg.weight_fy))}
         self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
         self._gains = vehicle.torque_per_bar
+        self._rule_method = self.cfg.method == "rule"
         self._fast = self._fast_path()
 
     def _fast_path(self):
-        """The compiled kernel, its constants and its buffers; None (the general code only)
-        for the rule method, without numba, or where a constant is not a plain float (an int
+        """The compiled functions, their work array and its views; None (the general code
+        only) without numba, or where a constant is not a plain float (an int
         in a calibration keeps Python's int arithmetic and result types in the general code)."""
         cfg, v = self.cfg, self.vehicle
-        if cfg.method != "qp":
-            return None
         floats = (cfg.release_rate_bar_per_s, cfg.build_rate_bar_per_s, self.p_max, cfg.friction, cfg.tyre_margin,
                   v.rolling_radius, *self._gains, v.torque_per_bar_front, v.torque_per_bar_rear,
                   v.cg_to_front_axle, v.cg_to_rear_axle, v.track_front, v.track_rear,
@@ -377,9 +376,9 @@ class ControlAllocator:
                  lateral_demand: float | None = None) -> AllocationResult:
         """Wheel pressures for the demand (SAE 2013-01-0712 eq. 19-21; the module's docstring).
 
-        The qp method's float parts run in one compiled function (_allocation_kernel) when
-        the inputs are plain floats (tuples of them) and finite; everything else, and the
-        rule method, takes _allocate_general(), the reference the fast path is tested
+        The float parts run compiled (_allocation_kernel) when the inputs are plain floats
+        (tuples of them) and finite (the rule method: its bounds); everything else takes
+        _allocate_general(), the reference the fast path is tested
         against (tests/test_perf_alloc.py): the same results to the bit, the same errors."""
         fast = self._fast
         if fast is None or self._ext is None and self._solver is not None:
@@ -436,6 +435,12 @@ class ControlAllocator:
                                           longitudinal_demand, lateral_demand)
         if code == 0:
             status, iters = "fixed", 0
+        elif self._rule_method:
+            # the single-wheel rule on the same bounds (numpy arrays as the general code's)
+            lo, up = w[_K.LO:_K.LO + 4], w[_K.UP:_K.UP + 4]
+            pr = self._rule(yaw_moment_demand, B, lo, up, steer_state)
+            realised = (B @ pr).tolist()
+            return _result(pr.tolist(), realised[2], realised[0], lo.tolist(), up.tolist(), "rule", 0)
         else:
             if fz is None:
                 util = _ZERO4
