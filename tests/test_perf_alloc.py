@@ -263,3 +263,15 @@ def test_blas_products_do_not_depend_on_where_their_arrays_start():
             v[...] = vec
             assert (view.T @ view).tobytes() == ref_m.tobytes()
             assert (n2.T @ v).tobytes() == ref_q.tobytes()
+
+
+def test_without_the_jit_the_general_code_runs():
+    import os
+    import subprocess
+    import sys
+    script = ("from rcp_gateway.algorithms import ControlAllocator, ControllerVehicleParams;"
+              "print(ControlAllocator(ControllerVehicleParams.from_toml())._fast is None)")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120,
+                         check=True, cwd=Path(__file__).resolve().parents[1])
+    assert out.stdout.strip() == "True"

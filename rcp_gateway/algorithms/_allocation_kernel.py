@@ -207,9 +207,11 @@ _compiled = None
 
 def compiled():
     """(prepare, hessian, clip), compiled on first use (or loaded from numba's cache), each for
-    its one explicit signature; None without numba."""
+    its one explicit signature; None without numba, or with numba's JIT switched off
+    (NUMBA_DISABLE_JIT: the general code then, not these functions as slow Python on numpy
+    scalars)."""
     global _compiled
-    if _compiled is None and numba is not None:
+    if _compiled is None and numba is not None and not numba.config.DISABLE_JIT:
         r1, r2 = types.Array(float64, 1, "C", readonly=True), types.Array(float64, 2, "C", readonly=True)
         a1, a2, t4 = float64[::1], float64[:, ::1], types.UniTuple(float64, 4)
         sigs = ((_prepare, int64(a1, a2, r2, int64, types.UniTuple(float64, 7), t4, t4, t4)),
