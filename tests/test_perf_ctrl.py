@@ -307,6 +307,18 @@ def test_command_is_the_constructor():
             dataclasses.replace(ref, active=True)
 
 
+def test_passive_command_is_the_constructor():
+    for fault, diag in ((None, None), ("missing_lateral_force", None), ("stale_yaw_rate", {"x": 1.0}),
+                        ("bad_dt", MappingProxyType({"y": -0.0}))):
+        fast = I.passive_command(fault, diag)
+        ref = EscCommand((0.0, 0.0, 0.0, 0.0), ControlMode.PASSIVE, False, SteerState.NEUTRAL, 0.0,
+                         fault, MappingProxyType(dict(diag or {})))
+        assert type(fast) is EscCommand and fast == ref and repr(fast) == repr(ref)
+        assert list(vars(fast).items()) == list(vars(ref).items())
+        assert fast.motor_torque is ref.motor_torque and fast.diagnostics is not diag
+    assert I.PASSIVE_COMMAND == I.passive_command() and I.PASSIVE_COMMAND.fault is None
+
+
 # -- the laws' written-out pieces ------------------------------------------------------------
 
 special = st.one_of(st.floats(allow_nan=True, allow_infinity=True),

@@ -69,11 +69,9 @@ ZERO_TORQUE = (0.0, 0.0, 0.0, 0.0)
 def passive_command(fault: str | None = None,
                     diagnostics: Mapping[str, float] | None = None) -> EscCommand:
     """The safe state: no target pressure, HCU passes the driver's pressure through."""
-    return EscCommand(ZERO_PRESSURE, ControlMode.PASSIVE, False, SteerState.NEUTRAL, 0.0, fault,
-                      MappingProxyType(dict(diagnostics or {})))
+    return command(ZERO_PRESSURE, _PASSIVE, False, _NEUTRAL, 0.0, fault,
+                   MappingProxyType(dict(diagnostics or {})))
 
-
-PASSIVE_COMMAND = passive_command()
 
 # EscCommand is a frozen dataclass: its __init__ sets its 8 fields one by one through
 # object.__setattr__ (1.4 us, the controllers build one every step). command() fills the
@@ -101,6 +99,10 @@ def command(target_pressure_bar, control_mode, active, steer_state, yaw_moment_d
                        "yaw_moment_demand": yaw_moment_demand, "fault": fault,
                        "diagnostics": diagnostics, "motor_torque": motor_torque})
     return c
+
+
+_PASSIVE, _NEUTRAL = ControlMode.PASSIVE, SteerState.NEUTRAL
+PASSIVE_COMMAND = passive_command()
 
 # -- input validation -----------------------------------------------------------------------
 
