@@ -85,16 +85,20 @@ class InterventionCounter:
         if self._t_last is not None and t < self._t_last:
             raise ValueError(f"time went backwards: {t} < {self._t_last}")
         self._t_last = t
+        four = target_pressure_bar.__class__ is tuple and len(target_pressure_bar) == 4
+        if four:
+            p0, p1, p2, p3 = target_pressure_bar
         if engaged is None:
-            engaged = any(p > 0.0 for p in target_pressure_bar)
+            # (a 4-tuple: any() over it as an or-chain, which stops where any() stops)
+            engaged = (p0 > 0.0 or p1 > 0.0 or p2 > 0.0 or p3 > 0.0) if four else any(
+                p > 0.0 for p in target_pressure_bar)
         if engaged and not self._engaged:
             self.activations += 1
         self._engaged = bool(engaged)
         threshold = self.threshold_bar
         building = self._building
-        if target_pressure_bar.__class__ is tuple and len(target_pressure_bar) == 4:
+        if four:
             # (the commands' 4-tuple: any(above) from the same four comparisons, all made, no list)
-            p0, p1, p2, p3 = target_pressure_bar
             a0, a1, a2, a3 = p0 > threshold, p1 > threshold, p2 > threshold, p3 > threshold
             any_above = bool(a0 or a1 or a2 or a3)
             if not any_above and self._open is None and not any(building):
