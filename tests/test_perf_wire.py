@@ -340,3 +340,97 @@ def test_node_is_never_idle_on_a_closed_bus_so_receive_errors_are_counted():
     assert not node.idle(0.003)
     node.tick(0.003)
     assert node.counters.receive_errors == 1
+
+
+# -- the lean straight-line code on layouts our DBC does not have ---------------------------
+LEAN_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 100 Motorola: 8 A
+ SG_ M_Speed : 7|16@0+ (0.01,0) [0|655.35] "km/h" B
+ SG_ M_Temp : 23|8@0- (1,-40) [-168|87] "degC" B
+ SG_ M_Mode : 31|3@0+ (1,0) [0|7] "" B
+ SG_ M_Odd : 28|13@0- (0.5,2.5) [-2045.5|2050] "" B
+BO_ 101 Mixed: 8 A
+ SG_ X_Le : 0|12@1+ (2,1) [1|8191] "" B
+ SG_ X_Be : 39|12@0- (0.25,0) [-512|511.75] "" B
+ SG_ X_Flag : 63|1@1+ (1,0) [0|1] "" B
+BO_ 102 Odd: 8 A
+ SG_ O_Neg : 0|16@1- (-0.5,0) [-1000|1000] "" B
+ SG_ O_NegZero : 16|12@1+ (0.25,-0) [0|1023.75] "" B
+ SG_ O_Wide : 28|8@1+ (0.1,0) [0|30] "" B
+ SG_ O_Narrow : 36|10@1- (1,0) [-100|100] "" B
+ SG_ O_Int : 46|4@1+ (1,0) [2|9] "" B
+ SG_ O_Big : 50|14@1- (3,-7) [-20000|20000] "" B
+"""
+
+
+def _lean_cases():
+    import cantools
+    from rcp_gateway.wire.dbc import signal_limits
+    from rcp_gateway.wire.layout import compile_layout
+    db = cantools.database.load_string(LEAN_DBC, strict=False)
+    out = []
+    for message in db.messages:
+        layout = compile_layout(message)
+        specs = []
+        for i, sig in enumerate(message.signals):
+            integer = sig.scale == 1 and sig.offset == 0 and sig.length <= 4
+            to_si = None if integer else (1.0, 0.017453292519943295, 3.6)[i % 3]
+            specs.append(C._SignalSpec(sig.name, sig.name.lower(), to_si, float(sig.minimum), float(sig.maximum),
+                                       *signal_limits(sig)))
+        out.append((message, layout, tuple(specs)))
+    return out
+
+
+LEAN = _lean_cases()
+
+
+@settings(max_examples=200, deadline=None)
+@given(rng=st.randoms(use_true_random=False), junk=st.lists(SI_JUNK, min_size=1, max_size=2), data=st.data())
+def test_lean_fused_code_equals_compile_si_on_other_layouts(rng, junk, data):
+    # offsets, negative and -0 offsets, a negative scale, Motorola and mixed byte orders, fields
+    # wider and narrower than their ranges: the fused functions (lean) against compile_si's
+    message, layout, specs = data.draw(st.sampled_from(LEAN))
+    decode, encode = layout.compile_si(specs)
+    frame, msg, msg_from = layout.compile_frames(
+        specs, name=message.name, frame_id=message.frame_id, zero=None, reserved_mask=0, crc=None,
+        make_frame=(object.__new__, C.Frame), make_message=lambda i, d, t: (i, d, t), counter=None)
+    payload = data.draw(st.binary(min_size=8, max_size=8))
+    f, d = frame(payload, 1.0), decode(payload)
+    assert (f is None) == (d is None)
+    if d is not None:
+        assert [(k, v, type(v)) for k, v in f.values.items()] == [(k, v, type(v)) for k, v in d.items()]
+    values = {}
+    for s in specs:
+        v = rng.uniform(s.low - 2.0, s.high + 2.0) if rng.random() < 0.3 else rng.uniform(s.minimum, s.maximum)
+        if rng.random() < 0.3:
+            v = rng.choice((s.minimum, s.maximum, s.low, s.high))
+        values[s.name] = int(round(v)) if s.to_si is None else v * s.to_si
+    if data.draw(st.booleans()):
+        for v in junk:
+            values[data.draw(st.sampled_from(list(values)))] = v
+    expected = encode(values)
+    got = msg(values, 2.0)
+    assert (None if got is None else got[1]) == expected
+    got = msg_from(values, None, 2.0)
+    assert (None if got is None else got[1]) == expected
+
+
+def test_the_lean_rules_for_a_zero_offset():
+    from rcp_gateway.wire.layout import _adds_nothing, _subtracts_nothing
+    rng = random.Random(5)
+    floats = [0.0, -0.0, 1e-300, -1e-300, 5e-324, float("inf"), -float("inf")] + [rng.uniform(-1e6, 1e6) for _ in range(2000)]
+    for off in (0, 0.0, -0.0, 1, 0.5):
+        if _subtracts_nothing(off):
+            assert all(repr(v - off) == repr(v) for v in floats)
+        else:
+            assert off != 0 or repr(off) == "-0.0"
+    for scale in (0.1, 0.03125, 1e-300, 2.0):
+        for off in (0, 0.0, -0.0):
+            assert _adds_nothing(scale, off)
+            for r in [0, 1, -1, 32767, -32768] + [rng.randrange(-1 << 20, 1 << 20) for _ in range(2000)]:
+                a, b = r * scale + off, r * scale
+                assert repr(a) == repr(b) and type(a) is type(b)
+    assert not _adds_nothing(-0.5, 0) and not _adds_nothing(1, 0) and not _adds_nothing(0.5, 1)

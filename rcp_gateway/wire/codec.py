@@ -505,7 +505,7 @@ class Codec:
 
     def message(self, name: str, values: Mapping[str, float], timestamp: float = 0.0) -> can.Message:
         """Encode into a python-can Message ready to send."""
-        spec = self._spec_by_name(name)
+        spec = self._by_name.get(name) or self._spec_by_name(name)
         if spec.fast_message is not None and (msg := spec.fast_message(values, timestamp)) is not None:
             self.stats.encoded[name] += 1
             return msg
@@ -517,7 +517,7 @@ class Codec:
         alive counter (counter_signal) else source[signal]}, without building that dict (a
         node that sends its measurements). None: this took no decision, ask message() with
         that dict (a value to reject, a missing one, or no compiled layout)."""
-        spec = self._spec_by_name(name)
+        spec = self._by_name.get(name) or self._spec_by_name(name)
         if spec.fast_message_from is not None and (msg := spec.fast_message_from(source, count, timestamp)) is not None:
             self.stats.encoded[name] += 1
             return msg

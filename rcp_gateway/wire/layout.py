@@ -16,6 +16,7 @@ returns None and the codec keeps using cantools for it.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cantools
@@ -136,7 +137,7 @@ class MessageLayout:
         c = _constants(consts)
         n = self.length
         all_little = all(f.little for f in self._fields)
-        lines, items = self._decode_lines(signals, zero, c)
+        lines, items = self._decode_lines(signals, zero, c, lean=True)
         dec = ["def frame(data, timestamp):", f"    if len(data) != {n}:", "        return None"]
         if crc is not None:
             crc_byte, k, tables = crc
@@ -166,19 +167,21 @@ class MessageLayout:
         asked = len(signals) - (zero in self.names)
         catch = ["    except (KeyError, TypeError, ValueError, OverflowError):", "        return None"]
         msg = ["def message(values, timestamp):", f"    if len(values) != {asked}:", "        return None",
-               "    le = be = 0", "    try:", *self._encode_lines(signals, zero, c), *catch, *tail]
+               "    le = be = 0", "    try:", *self._encode_lines(signals, zero, c, lean=True), *catch, *tail]
         names = [s.name for f, s in zip(self._fields, signals) if f.name != zero]
         if counter is not None and counter not in names:
             raise ValueError(f"{self.message.name}: no signal {counter!r}")
         frm = ["def message_from(source, count, timestamp):", "    le = be = 0", "    try:",
-               *self._encode_lines(signals, zero, c, lambda s: "count" if s == counter else f"source[{s!r}]"),
+               *self._encode_lines(signals, zero, c, lambda s: "count" if s == counter else f"source[{s!r}]",
+                                   lean=True),
                *catch, *tail]
         namespace = _exec(consts, dec + [""] + msg + [""] + frm, self.message.name)
         return namespace["frame"], namespace["message"], namespace["message_from"]
 
-    def _decode_lines(self, signals, zero, c) -> tuple[list, list]:
+    def _decode_lines(self, signals, zero, c, lean: bool = False) -> tuple[list, list]:
         """compile_si's decode: the lines that set v0, v1, ... from `data` (returning None for
-        a value out of range), and the items of the values dict."""
+        a value out of range), and the items of the values dict. lean: without `+ offset` where
+        it cannot change a bit (_adds_nothing)."""
         if tuple(s.dbc_name for s in signals) != self.names:
             raise ValueError(f"{self.message.name}: signals {[s.dbc_name for s in signals]} are not the layout's {self.names}")
         dec = []
@@ -203,16 +206,25 @@ class MessageLayout:
             dec.append(f"    r = {bits}")
             if f.sign_bit:
                 dec += [f"    if r & {f.sign_bit}:", f"        r -= {f.sign_bit << 1}"]
-            dec.append("    v = r" if f.identity else f"    v = r * {c(f.scale)} + {c(f.offset)}")
+            if f.identity:
+                dec.append("    v = r")
+            elif lean and _adds_nothing(f.scale, f.offset):
+                dec.append(f"    v = r * {c(f.scale)}")
+            else:
+                dec.append(f"    v = r * {c(f.scale)} + {c(f.offset)}")
             dec += [f"    if not ({c(s.low)} <= v <= {c(s.high)}):", "        return None"]
             dec.append(f"    v{i} = int(v)" if s.to_si is None else f"    v{i} = v * {c(s.to_si)}")
             out.append(f"{s.name!r}: v{i}")
         return dec, out
 
-    def _encode_lines(self, signals, zero, c, get=None) -> list:
+    def _encode_lines(self, signals, zero, c, get=None, lean: bool = False) -> list:
         """compile_si's encode: the lines (inside its try) that put each raw value into le or
         be, returning None for anything the general path must say; get(name): the source
-        expression of a signal's value (default values[name])."""
+        expression of a signal's value (default values[name]). lean: without what cannot change
+        a bit or fail there: `- offset` of a zero offset (x - 0 is x, -0.0 included), the raw
+        value's check where the clamped value's raws all fit the field (round() and (v - offset)
+        / scale are monotonic: the raws lie between those of the clamp limits, computed here
+        with the same operations), `& mask` where those raws are all in [0, mask]."""
         if tuple(s.dbc_name for s in signals) != self.names:
             raise ValueError(f"{self.message.name}: signals {[s.dbc_name for s in signals]} are not the layout's {self.names}")
         if get is None:
@@ -227,8 +239,9 @@ class MessageLayout:
                 # an integer in [low, high] is in [minimum, maximum] (integers, less than a bit
                 # apart from low and high): the clamps below leave it, round() of it is itself
                 # and the field holds it, so only the range check can say no
+                bits = "v" if lean and 0 <= s.minimum and s.maximum <= f.mask else f"(v & {f.mask})"
                 enc += [f"        v = int({get(s.name)})", f"        if not ({c(s.low)} <= v <= {c(s.high)}):",
-                        "            return None", f"        {'le' if f.little else 'be'} |= (v & {f.mask}) << {f.shift}"]
+                        "            return None", f"        {'le' if f.little else 'be'} |= {bits} << {f.shift}"]
                 continue
             if s.to_si is None:
                 enc.append(f"        v = int({get(s.name)})")
@@ -240,14 +253,29 @@ class MessageLayout:
             enc += [f"        if not ({c(s.low)} <= v <= {c(s.high)}):", "            return None",
                     f"        if {mn} > v:", f"            v = {mn}",            # min(max(v, mn), mx)
                     f"        if {mx} < v:", f"            v = {mx}"]
+            raws = None          # (lowest, highest) raw of a clamped value, where known
+            known = lean and _finite(s.minimum, s.maximum)
             if f.identity:
                 enc.append("        r = round(v)")
+                if known:
+                    raws = (round(s.minimum), round(s.maximum))
             elif f.linear:
-                enc.append(f"        r = round((v - {c(f.offset)}) / {c(f.scale)})")
+                if lean and _subtracts_nothing(f.offset):
+                    enc.append(f"        r = round(v / {c(f.scale)})")
+                else:
+                    enc.append(f"        r = round((v - {c(f.offset)}) / {c(f.scale)})")
+                if known and _finite(f.offset, f.scale) and f.scale != 0:
+                    lo, hi_ = ((s.minimum - f.offset) / f.scale, (s.maximum - f.offset) / f.scale)
+                    if _finite(lo, hi_):
+                        raws = (round(lo), round(hi_))
             else:
                 enc.append(f"        r = {c(f.to_raw)}(v)")
-            enc += [f"        if not ({-f.sign_bit} <= r <= {hi}):", "            return None",
-                    f"        {'le' if f.little else 'be'} |= (r & {f.mask}) << {f.shift}"]
+            if raws is not None:
+                raws = (min(raws), max(raws))
+            if not (lean and raws is not None and -f.sign_bit <= raws[0] and raws[1] <= hi):
+                enc += [f"        if not ({-f.sign_bit} <= r <= {hi}):", "            return None"]
+            bits = "r" if lean and raws is not None and 0 <= raws[0] and raws[1] <= f.mask else f"(r & {f.mask})"
+            enc += [f"        {'le' if f.little else 'be'} |= {bits} << {f.shift}"]
         return enc
 
     def _payload(self) -> str:
@@ -256,6 +284,23 @@ class MessageLayout:
         if all(f.little for f in self._fields):
             return f"le.to_bytes({n}, 'little')"
         return f"(int.from_bytes(le.to_bytes({n}, 'little'), 'big') | be).to_bytes({n}, 'big')"
+
+
+def _adds_nothing(scale, offset) -> bool:
+    """r * scale + offset == r * scale, bit for bit and type, for every int r: a zero offset
+    and a positive float scale (r * scale is then a float, never -0.0: 0 * scale is +0.0 and
+    |r| >= 1 gives at least scale; x + 0 is x for any other x)."""
+    return type(scale) is float and scale > 0.0 and type(offset) in (int, float) and offset == 0
+
+
+def _subtracts_nothing(offset) -> bool:
+    """v - offset == v for every float v: offset int 0 or +0.0 (not -0.0: -0.0 - -0.0 is +0.0)."""
+    return (type(offset) is int and offset == 0) or (type(offset) is float and offset == 0.0
+                                                     and math.copysign(1.0, offset) > 0)
+
+
+def _finite(*values) -> bool:
+    return all(type(v) in (int, float) and math.isfinite(v) for v in values)
 
 
 def _constants(consts: dict):

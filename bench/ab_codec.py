@@ -1,0 +1,85 @@
+"""A/B of the codec alone: two source trees, alternating, in subprocesses.
+
+    python bench/ab_codec.py OLD_TREE [NEW_TREE] [--pairs 4] [--rounds 7]
+
+Each subprocess imports one tree, records the frames of one lockstep run (Sine with Dwell
+270 deg, lateral-force ESC, 10 s: ~12 500 frames, every ID of the loop), then times, best
+of `--rounds` over all of them: `Codec.decode` of every frame (what the gateway and the
+plant node do with each frame they take), and `Codec.message` of every frame's decoded
+values (what the node and the gateway do to send it). Per frame, in microseconds of CPU
+(`time.process_time`). The decoded values and the encoded bytes are hashed: both trees must
+give the same digest. Old and new alternate so that both see the same minutes of a shared
+machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+RUN = r'''
+import hashlib, json, sys, time
+sys.path.insert(0, sys.argv[1])
+import rcp_gateway
+assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+from rcp_gateway.lockstep.simulate import simulate
+from rcp_gateway.wire.codec import Codec
+rounds = int(sys.argv[2])
+msgs = []
+simulate("sine-with-dwell", "lateral-force", maneuver_params={"amplitude_deg": 270.0, "duration": 10.0},
+         bus_listeners=(msgs.append,))
+codec = Codec()
+names = [codec.frame_name(m.arbitration_id) for m in msgs]
+values = [codec.decode(m).values for m in msgs]
+h = hashlib.sha256()
+for m, v in zip(msgs, values):
+    h.update(repr(sorted(v.items())).encode()); h.update(bytes(codec.message(codec.frame_name(m.arbitration_id), v, m.timestamp).data))
+dec, enc = [], []
+clock = time.process_time
+for _ in range(rounds):
+    decode = codec.decode
+    c0 = clock()
+    for m in msgs:
+        decode(m)
+    dec.append((clock() - c0) / len(msgs))
+    message = codec.message
+    c0 = clock()
+    for n, v, m in zip(names, values, msgs):
+        message(n, v, m.timestamp)
+    enc.append((clock() - c0) / len(msgs))
+print(json.dumps({"decode_us": 1e6 * min(dec), "message_us": 1e6 * min(enc), "frames": len(msgs),
+                  "digest": h.hexdigest()[:16]}))
+'''
+
+
+def run(tree: str, rounds: int) -> dict:
+    p = subprocess.run([sys.executable, "-c", RUN, tree, str(rounds)], capture_output=True, text=True)
+    if p.returncode:
+        sys.exit(f"{tree} failed:\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("old")
+    ap.add_argument("new", nargs="?", default=os.getcwd())
+    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--rounds", type=int, default=7)
+    args = ap.parse_args()
+    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("pair | decode us/frame old -> new (ratio) | message us/frame old -> new (ratio) | digests")
+    for i in range(args.pairs):
+        a, b = run(old, args.rounds), run(new, args.rounds)
+        same = "same" if a["digest"] == b["digest"] else "DIFFERENT"
+        print(f"{i + 1} | {a['decode_us']:.2f} -> {b['decode_us']:.2f} ({b['decode_us'] / a['decode_us']:.3f}) | "
+              f"{a['message_us']:.2f} -> {b['message_us']:.2f} ({b['message_us'] / a['message_us']:.3f}) | {same} "
+              f"({a['frames']} frames)")
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
