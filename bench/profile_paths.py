@@ -31,6 +31,7 @@ AREAS = (
     ("cantools", "cantools (per-frame decode/encode)"),
     ("bitstruct", "cantools (per-frame decode/encode)"),
     ("wire/layout", "codec (compiled layout)"),
+    ("<layout", "codec (compiled layout)"),     # the functions wire/layout.py generates (their file name)
     ("wire/codec", "codec"),
     ("wire/dbc", "codec"),
     ("/can/", "python-can (bus, Message, LogReader)"),

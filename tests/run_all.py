@@ -171,7 +171,10 @@ echo $? > $R/rc
 """
 
 
-WARMUP = ("from sim_plant.cli import warm_up_plant; warm_up_plant()")
+# numba's compiled code, compiled (or loaded) once for every process of the guest: the plant's
+# kernel and the brakes-only allocation's kernel (rcp_gateway.algorithms._allocation_kernel)
+WARMUP = ("from sim_plant.cli import warm_up_plant; warm_up_plant(); "
+          "from rcp_gateway.algorithms._allocation_kernel import compiled; compiled()")
 
 
 def run_in_guest(vng: str, kernel: Path, pytest_args: list[str], env: dict[str, str],

@@ -29,9 +29,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from rcp_gateway.frozen import dict_fill_is_init
 from rcp_gateway.wire.codec import SteerState
 
-from . import _allocation_kernel as _K
+import rcp_gateway.algorithms._allocation_kernel as _K   # (not "from . import": that is an import of the package)
 from .vehicle import ActuatorModel, ControllerVehicleParams, actuator_models  # noqa: F401 (re-exported)
 
 FL, FR, RL, RR = range(4)
@@ -85,7 +86,8 @@ class AllocationResult:
 # instead: the same immutable value (equal, hashed, printed and pickled alike, the fields in
 # the same order; tests/test_perf_alloc.py). Only while the class has no __post_init__ and no
 # __slots__ (nothing else its __init__ would do); otherwise __init__.
-_RESULT_PLAIN = not hasattr(AllocationResult, "__post_init__") and not hasattr(AllocationResult, "__slots__")
+_RESULT_PLAIN = dict_fill_is_init(AllocationResult, ("pressure_bar", "yaw_moment", "longitudinal_force",
+                                                     "lower_bar", "upper_bar", "status", "iterations"))
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Mapping, Protocol, runtime_checkable
 
+from rcp_gateway.frozen import dict_fill_is_init
 from rcp_gateway.wire.codec import Algorithm, ControlMode, SteerState
 
 
@@ -81,8 +82,7 @@ def passive_command(fault: str | None = None,
 # else its __init__ would do); otherwise its __init__.
 _COMMAND_FIELDS = ("target_pressure_bar", "control_mode", "active", "steer_state",
                    "yaw_moment_demand", "fault", "diagnostics", "motor_torque")
-_PLAIN_COMMAND_INIT = (not hasattr(EscCommand, "__post_init__") and not hasattr(EscCommand, "__slots__")
-                       and tuple(f.name for f in fields(EscCommand)) == _COMMAND_FIELDS)
+_PLAIN_COMMAND_INIT = dict_fill_is_init(EscCommand, _COMMAND_FIELDS)
 _MOTOR_DEFAULT = fields(EscCommand)[-1].default     # the very tuple EscCommand(...) gives it
 _new = object.__new__
 

@@ -21,6 +21,7 @@ import math
 from dataclasses import fields
 
 from rcp_gateway.algorithms.interface import SCALAR_FIELDS, WHEEL_FIELDS, EscInputs
+from rcp_gateway.frozen import dict_fill_is_init
 from rcp_gateway.runtime.e2e import AliveCounterCheck
 from rcp_gateway.runtime.plausibility import PlausibilityCheck, PlausibilityLimits
 from rcp_gateway.runtime.redundancy import INCONSISTENT_FIELD, RedundancyCheck, RedundancyParams
@@ -193,7 +194,7 @@ _ESC_INPUT_FIELDS = tuple(f.name for f in fields(EscInputs))
 # go instead (0.4 us): the same immutable value (equal, hashed, printed and pickled alike, the
 # fields in the same order; tests/test_runtime_snapshot_inputs.py). Only while the class has
 # no __post_init__ and no __slots__ (nothing else its __init__ would do); otherwise __init__.
-_PLAIN_INIT = not hasattr(EscInputs, "__post_init__") and not hasattr(EscInputs, "__slots__")
+_PLAIN_INIT = dict_fill_is_init(EscInputs, _ESC_INPUT_FIELDS)
 
 
 def _esc_inputs(kw: dict) -> EscInputs:

@@ -32,6 +32,7 @@ import can
 import cantools
 from crccheck.crc import Crc8SaeJ1850
 
+from rcp_gateway.frozen import dict_fill_is_init
 from rcp_gateway.wire.dbc import FrameError, load_dbc, si_factor, signal_limits
 from rcp_gateway.wire.ids import WHEELS
 from rcp_gateway.wire.layout import MessageLayout, compile_layout
@@ -142,12 +143,16 @@ class Frame:
 
 
 _new = object.__new__
+# (rcp_gateway.frozen) the decoded Frame, made per frame on the bus, by filling its __dict__
+_PLAIN_FRAME = dict_fill_is_init(Frame, ("name", "frame_id", "values", "timestamp"))
 
 
 def _frame(name: str, frame_id: int, values, timestamp: float) -> Frame:
     """Frame(name, frame_id, values, timestamp), its fields put straight into the instance's
     dict: a frozen dataclass' __init__ sets each through object.__setattr__, about 4x the time
     (a decoded frame per frame on the bus). The same object: equality, hash, repr, frozen."""
+    if not _PLAIN_FRAME:
+        return Frame(name, frame_id, values, timestamp)
     frame = _new(Frame)
     d = frame.__dict__
     d["name"] = name
@@ -339,6 +344,8 @@ class Codec:
                                               zero=crc_signal, reserved_mask=reserved,
                                               crc=_crc_tables(message.frame_id, message.length, crc_byte),
                                               make_frame=(_new, Frame), make_message=_data_frame, counter=counter)
+            if not _PLAIN_FRAME:       # the fused decoder fills Frame's __dict__ as _frame does
+                fused = (None, *fused[1:])
             spec = _MessageSpec(message, tuple(specs), reserved, layout,
                                 crc_byte, crc_signal, counter, *fast,
                                 _crc_seed(message.frame_id) if crc_byte is not None else None,
