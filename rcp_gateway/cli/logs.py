@@ -57,6 +57,9 @@ def add_parsers(sub) -> None:
     c.add_argument("--algorithms", default="yaw-rate,lateral-force,combined",
                    help="comma-separated (default: %(default)s); " + describe_algorithms())
     c.add_argument("--rate-hz", type=float, default=200.0, help="gateway cycle rate, 50-1000 Hz (default: %(default)s)")
+    c.add_argument("--time-scale", type=float, metavar="N",
+                   help="the logs were recorded with `run --time-scale N` (1-100): compare them on the plant's "
+                        "time (default: each log's sidecar LOG.json says, else 1)")
     c.add_argument("--map", help="signal map for a log of another car's bus: a shipped map's name "
                                  "(e.g. ford_fusion_2017) or the path of a TOML file")
     c.add_argument("--vehicle-file", type=Path, help="vehicle TOML for the controllers' calibration")
@@ -120,6 +123,12 @@ def cmd_compare(args) -> int:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
     if args.workers > 1 and args.scheduler:
         raise CliError("give --workers (local processes) or --scheduler (a Dask cluster), not both")
+    if args.time_scale is not None:
+        from rcp_gateway.lockstep.compare import check_time_scale
+        try:
+            check_time_scale(args.time_scale)
+        except ValueError as err:
+            raise CliError(f"--time-scale: {err}") from None
     paths = expand_paths(args.logs)          # every path checked before the first log runs
     map_file = None
     if args.map:
@@ -132,7 +141,8 @@ def cmd_compare(args) -> int:
             print(f"[{done}/{total}] {entry['path']}: {what}", file=sys.stderr, flush=True)
     data = compare_fleet(paths, algorithms, rate_hz=args.rate_hz, map_file=map_file,
                          vehicle_file=args.vehicle_file, workers=args.workers,
-                         scheduler=args.scheduler, progress=progress, source_channel=args.source_channel)
+                         scheduler=args.scheduler, progress=progress, source_channel=args.source_channel,
+                         time_scale=args.time_scale)
     print(format_log_comparison(data))
     ex = data["timing"]
     if len(paths) > 1:

@@ -31,6 +31,14 @@ Time, decided here:
   first cycle is at the first frame and the last at the last deadline before the last
   frame (a frame is seen at the next cycle; there is none after the log).
 
+A log recorded with `run --time-scale N` (every clock N times slower, for a slow machine)
+has its timestamps on the wall clock: compare runs it on the plant's time, t0 + (t - t0) / N
+(t0 its first timestamp), so the gateway's 200 Hz and the ESCs' dt are the car's, as they
+were live. N comes from the recording's sidecar (`run.log.json`, configuration.time_scale),
+or from the caller (`compare --time-scale N`, which wins); `time_scale` and
+`time_scale_from` say which was used. Every time in the result (cycles, episodes, duration)
+is then the plant's; start_s/end_s stay the file's.
+
 The log's own 0x3A0/0x3B0 frames are counted, never used as inputs. An algorithm that
 needs an input the log never carried (the source's missing_inputs, or no frame filling it
 in the whole log) is reported "not applicable" with the missing inputs, not run on NaNs
@@ -120,6 +128,50 @@ def effective_times(messages: Iterable[can.Message]) -> Iterator[tuple[can.Messa
         yield cur, t
         prev = t
         cur = nxt
+
+
+TIME_SCALE_RANGE = (1.0, 100.0)     # what `run --time-scale` accepts
+
+
+def recorded_time_scale(path: str | Path) -> tuple[float, str]:
+    """(time scale, where it came from) of a recording: its sidecar's configuration.time_scale
+    ("sidecar"), or 1.0 with the reason there is none ("no sidecar", "sidecar: no time_scale",
+    "sidecar unreadable: ..."). A sidecar that cannot be read costs the comparison nothing but
+    the scale, and says so."""
+    side = Path(str(path) + ".json")
+    if not side.is_file():
+        return 1.0, "no sidecar"
+    import json
+    try:
+        data = json.loads(side.read_text())
+        scale = data["configuration"]["time_scale"]
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return 1.0, f"sidecar unreadable: {err}"
+    except (KeyError, TypeError):
+        return 1.0, "sidecar: no time_scale"
+    lo, hi = TIME_SCALE_RANGE
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not lo <= scale <= hi:
+        return 1.0, f"sidecar: time_scale {scale!r} outside {lo:g}-{hi:g}, not used"
+    return float(scale), "sidecar"
+
+
+def check_time_scale(scale: float) -> float:
+    lo, hi = TIME_SCALE_RANGE
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not lo <= scale <= hi:
+        raise ValueError(f"time scale {scale!r} outside {lo:g}-{hi:g}")
+    return float(scale)
+
+
+def on_plant_time(messages: Iterable[can.Message], scale: float) -> Iterator[can.Message]:
+    """The messages with their timestamps t0 + (t - t0) / scale, t0 the first one's: a
+    time-scaled recording on the plant's clock (each message re-stamped as it passes: a
+    LogRead is read once and makes its own messages)."""
+    t0 = None
+    for msg in messages:
+        if t0 is None:
+            t0 = msg.timestamp
+        msg.timestamp = t0 + (msg.timestamp - t0) / scale
+        yield msg
 
 
 def counted_times(messages: Iterable[can.Message], channel: str | None, other: Counter, frames_by_id: Counter,
@@ -338,6 +390,8 @@ class LogComparison:
     other_channel_frames: dict[str, int] = field(default_factory=dict)   # frames skipped, by channel
     foreign_on_gateway_ids: dict[str, int] = field(default_factory=dict)   # frames of another sender there
     wall_s: float = 0.0
+    time_scale: float = 1.0          # the recording's (`run --time-scale`): times are the plant's
+    time_scale_from: str = "no sidecar"   # "sidecar", "given", or why there was none
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -460,10 +514,17 @@ def shadow_results(setup: ShadowSetup, source: InputSource, decoder: CountingSou
 def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS, *,
                 rate_hz: float = 200.0, source: InputSource | None = None,
                 vehicle: ControllerVehicleParams | None = None, progress=None,
-                log: LogRead | None = None, source_channel: str | None = None) -> LogComparison:
+                log: LogRead | None = None, source_channel: str | None = None,
+                time_scale: float | None = None) -> LogComparison:
     """Compare the algorithms on one log. progress: callable(LogComparison-in-progress
     fields: path, log seconds done, frames) or None. source_channel: only this channel's
-    frames (default: the source's `channel`, a map's, else all). Raises LogError if the log cannot be read."""
+    frames (default: the source's `channel`, a map's, else all). time_scale: the recording's
+    (see the module docstring; None: its sidecar's, else 1). Raises LogError if the log
+    cannot be read, ValueError for a time scale outside 1-100."""
+    if time_scale is None:
+        time_scale, scale_from = recorded_time_scale(path)
+    else:
+        time_scale, scale_from = check_time_scale(time_scale), "given"
     vehicle = vehicle or ControllerVehicleParams.from_toml()
     source = source or NativeSource()
     setup = shadow_setup(source, algorithms, rate_hz, vehicle)
@@ -472,6 +533,10 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     source.reset()              # a source with state (held values, offset estimates) starts afresh per log
     out = LogComparison(str(path), log.format.lstrip(".") + (".gz" if log.gzipped else ""),
                         source.name, rate_hz)
+    out.time_scale, out.time_scale_from = time_scale, scale_from
+
+    def timed(messages):
+        return on_plant_time(messages, time_scale) if time_scale != 1.0 else messages
     config = setup.config
     frames_by_id: Counter = Counter()
     decoder = CountingSource(source, source_channel)
@@ -491,12 +556,12 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     output_ids = source.output_ids      # (only those are reported: only those are counted)
 
     # the log's 0x3A0/0x3B0 are our gateway's only if they behave like ours (wire.own_frames)
-    verdicts = {i: v for i, v in judge_gateway_frames(on_channel(read_log(log.path)), codec).items()
+    verdicts = {i: v for i, v in judge_gateway_frames(on_channel(timed(read_log(log.path))), codec).items()
                 if i in source.output_ids} if source.output_ids else {}
     ours = {i for i, v in verdicts.items() if v.ours}
     status_id = codec.frame_id(STATUS_FRAME)
     bus = LogBus()
-    clock = LogClock(counted_times(log, channel, other, frames_by_id, outputs, output_ids), bus, config.period,
+    clock = LogClock(counted_times(timed(log), channel, other, frames_by_id, outputs, output_ids), bus, config.period,
                      status_id if status_id in ours else None)
     gateway = Gateway(bus, codec, config, clock, vehicle=vehicle, source=decoder)
 
@@ -538,7 +603,7 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
 
     out.frames = log.frames
     out.start_s, out.end_s = log.first_timestamp, log.last_timestamp
-    out.duration_s = (out.end_s - out.start_s) if out.start_s is not None else 0.0
+    out.duration_s = (out.end_s - out.start_s) / time_scale if out.start_s is not None else 0.0
     out.cycles = gateway.counters.cycles
     out.first_cycle_s = clock.start if clock.first_t is not None else None
     out.aligned_to_status = clock.aligned
@@ -620,11 +685,13 @@ def _evaluate(t: array, cols: dict[str, array]) -> dict:
 
 def compare_logs(paths: Sequence[str | Path], algorithms: Sequence[str] = DEFAULT_ALGORITHMS, *,
                  rate_hz: float = 200.0, source: InputSource | None = None,
-                 vehicle: ControllerVehicleParams | None = None, progress=None) -> dict:
-    """Every log, then the total per algorithm (None where no log made it applicable)."""
+                 vehicle: ControllerVehicleParams | None = None, progress=None,
+                 time_scale: float | None = None) -> dict:
+    """Every log, then the total per algorithm (None where no log made it applicable).
+    time_scale: every log's (None: each log's sidecar's, else 1)."""
     vehicle = vehicle or ControllerVehicleParams.from_toml()
     results = [compare_log(p, algorithms, rate_hz=rate_hz, source=source, vehicle=vehicle,
-                           progress=progress) for p in paths]
+                           progress=progress, time_scale=time_scale) for p in paths]
     return summarize([r.to_dict() for r in results], algorithms, rate_hz, source)
 
 
@@ -676,6 +743,9 @@ def format_log_comparison(data: dict) -> str:
                      + (f" ({', '.join(f'{k} {v}' for k, v in lg['rejected_by_reason'].items())})"
                         if lg['rejected'] else "")
                      + f"; log problems {lg['log_problems']}")
+        if lg.get("time_scale", 1.0) != 1.0:
+            lines.append(f"  recorded at time scale {lg['time_scale']:g} ({lg['time_scale_from']}): "
+                         f"compared on the plant's time")
         if lg.get("source_channel") is not None:
             lines.append(f"  channel {lg['source_channel']} only; skipped "
                          + (", ".join(f"{v} frames of {k}" for k, v in lg["other_channel_frames"].items())

@@ -108,7 +108,7 @@ def compare_task(task: dict) -> dict:
     try:
         res = compare_log(path, task["algorithms"], rate_hz=task["rate_hz"],
                           source=_source(task.get("map")), vehicle=_vehicle(task.get("vehicle_file")),
-                          source_channel=task.get("source_channel"))
+                          source_channel=task.get("source_channel"), time_scale=task.get("time_scale"))
         return res.to_dict()
     except LogError as err:
         return {"path": path, "error": str(err)}
@@ -119,9 +119,10 @@ def compare_task(task: dict) -> dict:
 def compare_fleet(paths: Sequence[str | Path], algorithms: Sequence[str], *, rate_hz: float = 200.0,
                   map_file: str | Path | None = None, vehicle_file: str | Path | None = None,
                   workers: int = 1, scheduler: str | None = None, progress=None,
-                  source_channel: str | None = None) -> dict:
+                  source_channel: str | None = None, time_scale: float | None = None) -> dict:
     """compare_logs over many logs, serially or in parallel; same result either way (apart
-    from TIMING_KEYS). paths: already expanded (expand_paths). progress(done, total, entry)."""
+    from TIMING_KEYS). paths: already expanded (expand_paths). progress(done, total, entry).
+    time_scale: every log's (None: each log's sidecar's, else 1)."""
     from rcp_gateway.studies.sweep import run_tasks
     from rcp_gateway.lockstep.compare import summarize
     from rcp_gateway.algorithms.registry import check_algorithm
@@ -130,11 +131,15 @@ def compare_fleet(paths: Sequence[str | Path], algorithms: Sequence[str], *, rat
     for name in algorithms:     # checked here, not once per log in the workers
         check_algorithm(name)
     GatewayConfig(rate_hz=rate_hz)
+    if time_scale is not None:
+        from rcp_gateway.lockstep.compare import check_time_scale
+        time_scale = check_time_scale(time_scale)
     map_file = None if map_file is None else str(Path(map_file).resolve())
     vehicle_file = None if vehicle_file is None else str(Path(vehicle_file).resolve())
     source = _source(map_file)            # loads (and validates) the map before any work
     tasks = [{"path": str(p), "algorithms": algorithms, "rate_hz": rate_hz, "map": map_file,
-              "vehicle_file": vehicle_file, "source_channel": source_channel} for p in paths]
+              "vehicle_file": vehicle_file, "source_channel": source_channel, "time_scale": time_scale}
+             for p in paths]
     logs, info = run_tasks(tasks, compare_task, workers=workers, scheduler=scheduler, progress=progress)
     data = summarize(logs, algorithms, rate_hz, source)
     info["logs_per_min"] = 60.0 * len(logs) / info["wall_s"] if info["wall_s"] > 0 else None

@@ -9,9 +9,9 @@ The gateway records while `sim-plant run` drives a Sine with Dwell (both slowed 
 - readable: by our LogReader (rcp_gateway.logs.reader) without a structural problem, and by
   python-can's can.LogReader, frame for frame the same;
 - the loop is in it: 0x3A0 commands pressure, the plant's measured wheel pressure follows;
-- compare on it gives the live run's interventions (the same spans of braking). The recorded stamps are the wall clock,
-  so a run slowed by --time-scale N is N times too slow for compare (every input would look
-  stale); its time axis is divided by N first, which is the run at the plant's own time.
+- compare on it gives the live run's interventions (the same spans of braking). The recorded
+  stamps are the wall clock, N times too slow for a run slowed by --time-scale N: compare
+  takes N from the recording's sidecar and runs the log on the plant's own time.
 
 Nothing checks timing. The bus comes from run_loop's arguments, so the same check runs on a
 host without vcan over python-can's udp_multicast (`run_loop(..., ["--interface",
@@ -97,19 +97,23 @@ def check_recording(run: dict) -> str:
     peak_hcu = max(max(v[k] for k in v if k.startswith("wheel_pressure")) for v in hcu)
     assert peak_cmd > 5.0 and peak_hcu > 5.0, (peak_cmd, peak_hcu)
 
-    # compare on it, at the plant's time (see the docstring)
+    # compare on it, at the plant's time: the scale from the sidecar (see the docstring)
     scale = run["time_scale"]
-    target = rec
-    if scale != 1.0 or echoes:
-        target = run["tmp"] / "live-plant-time.log"
-        t0 = frames[0].timestamp
+    assert side["configuration"]["time_scale"] == scale
+    if echoes:
+        # udp_multicast's echoes are no frames of a real bus: a copy without them, whose time
+        # scale (no sidecar) is given
+        target = run["tmp"] / "live-without-echoes.log"
         with can.Logger(str(target)) as out:
             for m in frames:
-                if m.is_rx and m.arbitration_id in own:
-                    continue                     # an echo (udp_multicast), not on a real bus
-                m.timestamp = t0 + (m.timestamp - t0) / scale
-                out.on_message_received(m)
-    offline = compare_logs([target], ("yaw-rate",))["logs"][0]["algorithms"]["yaw-rate"]
+                if not (m.is_rx and m.arbitration_id in own):
+                    out.on_message_received(m)
+        compared = compare_logs([target], ("yaw-rate",), time_scale=scale)["logs"][0]
+        assert compared["time_scale_from"] == "given"
+    else:
+        compared = compare_logs([rec], ("yaw-rate",))["logs"][0]
+        assert (compared["time_scale"], compared["time_scale_from"]) == (scale, "sidecar"), compared["time_scale_from"]
+    offline = compared["algorithms"]["yaw-rate"]
     live = gw["interventions"]["yaw-rate"]
     figures = (f"time scale {scale:g}; frames {len(frames)} (received {len(from_plant)} = plant sent "
                f"{plant['node']['frames_sent']}, echoes {len(echoes)}, sent {len(sent)}); problems {dict(log.problems_by_kind)}; "
