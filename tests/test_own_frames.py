@@ -78,3 +78,36 @@ def test_another_cars_0x3b0_is_not_taken_for_our_status_frame(tmp_path):
     assert table.count("0x3B0: 60 frames of another sender on the gateway's GW_Status ID") == 1
     assert "aligned to the log GW_Status" not in table
     assert math.isfinite(res.algorithms["yaw-rate"].coverage["coverage"])
+
+
+def _motor(t, counter):
+    vals = {s: 0 for s in CODEC.signal_names("GW_MotorTorque")}
+    return CODEC.message("GW_MotorTorque", {**vals, CODEC.counter_signal("GW_MotorTorque"): counter % 16}, t)
+
+
+def test_the_motor_torque_frame_is_judged_as_the_others():
+    # a car with electric machines: the gateway also sends 0x3A1 (E2E protected, alive counter)
+    v = judge_gateway_frames([_motor(0.005 * k, k) for k in range(60)], CODEC)[0x3A1]
+    assert v.ours and v.frames_judged == 40 and "alive counter counting" in v.reason
+    stuck = judge_gateway_frames([_motor(0.005 * k, 5) for k in range(60)], CODEC)[0x3A1]
+    assert not stuck.ours and "counts up by one in only 0 %" in stuck.reason
+    other = [can.Message(timestamp=0.005 * k, arbitration_id=0x3A1, is_extended_id=False, data=bytes(8))
+             for k in range(60)]                                      # another node's frame on 0x3A1
+    assert not judge_gateway_frames(other, CODEC)[0x3A1].ours
+
+
+def test_a_motor_cars_recording_drops_all_three_gateway_frames_on_replay(tmp_path):
+    from rcp_gateway.logs.player import own_gateway_ids
+    rec = []
+    simulate("sine-with-dwell", "yaw-rate", vehicle="suv-in-wheel-motors",
+             maneuver_params={"amplitude_deg": 100, "speed_kph": 50}, bus_listeners=(rec.append,))
+    assert any(m.arbitration_id == 0x3A1 for m in rec)
+    path = tmp_path / "motors.log"
+    with can.CanutilsLogWriter(str(path), channel="vcan0") as w:
+        for m in rec:
+            w.on_message_received(m)
+    drop, verdicts = own_gateway_ids(path)
+    assert drop == {0x3A0, 0x3A1, 0x3B0}, {i: str(v) for i, v in verdicts.items()}
+    res = compare_log(path, ("yaw-rate",))
+    assert {v["id"]: v["ours"] for v in res.gateway_id_verdicts} == {"0x3A0": True, "0x3A1": True, "0x3B0": True}
+    assert res.output_frames["GW_MotorTorque"] > 100 and res.foreign_on_gateway_ids == {}

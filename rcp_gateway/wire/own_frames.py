@@ -6,9 +6,11 @@ remote frame: those the codec rejects) with a standard ID among them is an outpu
 input (the native input source gives nothing for it; the live gateway counts it as another
 node sending our frames; compare counts it as the log's output).
 
-Are a log's 0x3A0/0x3B0 frames our gateway's own, or another car's frames on the same IDs?
+Are a log's 0x3A0/0x3B0 (and, on a car with electric machines, 0x3A1) frames our gateway's
+own, or another car's frames on the same IDs?
 
-Our gateway sends ESC_TgPrs (0x3A0) and GW_Status (0x3B0) once per cycle. A production
+Our gateway sends ESC_TgPrs (0x3A0) and GW_Status (0x3B0) once per cycle, and GW_MotorTorque
+(0x3A1) on a car with machines: every frame the DBC says the gateway node sends is judged. A production
 car's bus may carry anything on these IDs (a climate-control message on 0x3B0, say). Taking
 such a frame for ours aligns compare's cycles to it and makes replay's --drop-commands drop
 it. So the frames of a gateway ID are taken as ours only if, over the first WINDOW_S of the
@@ -18,8 +20,9 @@ log (at most SAMPLE frames of the ID):
 - they come at a gateway's cycle: median spacing within the gateway's rate range
   (runtime.gateway.RATE_RANGE_HZ: 1-20 ms), and regular (90 % of the spacings within
   +-50 % of the median, logger timestamps' resolution allowing);
-- GW_Status' cycle_counter counts up by one from frame to frame (mod 2^16) in at least 90 %
-  of the pairs (a dropped frame or two is not a foreign sender).
+- GW_Status' cycle_counter counts up by one from frame to frame (mod 2^16), and an E2E
+  protected frame's alive counter (GW_MotorTorque's MOT_Counter, mod 16), in at least 90 % of
+  the pairs (a dropped frame or two is not a foreign sender).
 
 Otherwise they are foreign frames: one verdict per ID with its reason, reported once; the
 frames are then neither outputs nor inputs (compare) and are replayed (replay).
@@ -32,7 +35,7 @@ from typing import Iterable
 
 import can
 
-from rcp_gateway.wire.codec import COMMAND_FRAME, STATUS_FRAME, Codec, FrameError
+from rcp_gateway.wire.codec import STATUS_FRAME, Codec, FrameError
 from rcp_gateway.wire.ids import GATEWAY_NODE
 
 WINDOW_S = 2.0
@@ -77,7 +80,7 @@ def judge_gateway_frames(messages: Iterable[can.Message], codec: Codec | None = 
     """Read `messages` (a log, in order) up to window_s after its first frame, or until every
     gateway ID has `sample` frames; a verdict for every gateway ID seen."""
     codec = codec or Codec()
-    names = {codec.frame_id(n): n for n in (COMMAND_FRAME, STATUS_FRAME)}
+    names = {codec.frame_id(n): n for n in codec.frames_sent_by(GATEWAY_NODE)}
     seen: dict[int, list[can.Message]] = {}
     t0 = None
     for msg in messages:
@@ -124,11 +127,13 @@ def _judge(frame_id: int, name: str, frames: list[can.Message], codec: Codec) ->
         if regular < REGULAR_SHARE:
             return foreign(f"irregular: {100 * regular:.0f} % of the spacings within +-50 % of "
                            f"{median * 1e3:.1f} ms")
-    if name == STATUS_FRAME:
-        counters = [int(f.values["cycle_counter"]) for f in decoded]
-        steps = sum((b - a) % 65536 == 1 for a, b in zip(counters, counters[1:])) / (n - 1)
+    counter, modulo, what = (("cycle_counter", 65536, "cycle counter") if name == STATUS_FRAME else
+                             (codec.counter_signal(name), 16, "alive counter"))
+    if counter is not None:
+        counters = [int(f.values[counter]) for f in decoded]
+        steps = sum((b - a) % modulo == 1 for a, b in zip(counters, counters[1:])) / (n - 1)
         if steps < COUNTER_SHARE:
-            return foreign(f"cycle_counter counts up by one in only {100 * steps:.0f} % of the frames")
+            return foreign(f"{counter} counts up by one in only {100 * steps:.0f} % of the frames")
     return OwnFrameVerdict(frame_id, name, True, n,
                            f"{n} frames decode strictly, every {period * 1e3:.2f} ms"
-                           + (", cycle counter counting" if name == STATUS_FRAME else ""))
+                           + (f", {what} counting" if counter is not None else ""))
