@@ -28,6 +28,8 @@ from rcp_gateway.wire.fuzz import FrameOracle
 from sim_plant import node as N
 from sim_plant.command_source import CommandSourceMonitor
 
+from test_wire_lockstep_neutral import _same_run as _same   # truth, gateway arrays and JSON, bit for bit
+
 FAST = Codec()
 ORACLE = FrameOracle(FAST)
 MESSAGES = FAST.db.messages
@@ -290,17 +292,6 @@ def _lockstep(monkeypatch=None, never_idle=False, **kw):
     r = simulate(bus_listeners=(lambda m: frames.append((m.arbitration_id, bytes(m.data), repr(m.timestamp))),),
                  **kw)
     return r, frames
-
-
-def _same(a, b):
-    assert a.truth.keys() == b.truth.keys() and a.gateway.keys() == b.gateway.keys()
-    for k in a.truth:
-        assert a.truth[k].tobytes() == b.truth[k].tobytes(), k
-    for k in a.gateway:
-        assert a.gateway[k].tobytes() == b.gateway[k].tobytes(), k
-    da, db = a.to_dict(), b.to_dict()
-    da.pop("timing"), db.pop("timing")
-    assert da == db
 
 
 @pytest.mark.parametrize("kw", [

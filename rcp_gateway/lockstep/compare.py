@@ -48,6 +48,7 @@ logged response (under whatever controlled it live), not the offline algorithms.
 """
 from __future__ import annotations
 
+import json
 import math
 import operator
 import sys
@@ -141,7 +142,6 @@ def recorded_time_scale(path: str | Path) -> tuple[float, str]:
     side = Path(str(path) + ".json")
     if not side.is_file():
         return 1.0, "no sidecar"
-    import json
     try:
         data = json.loads(side.read_text())
         scale = data["configuration"]["time_scale"]
@@ -149,10 +149,11 @@ def recorded_time_scale(path: str | Path) -> tuple[float, str]:
         return 1.0, f"sidecar unreadable: {err}"
     except (KeyError, TypeError):
         return 1.0, "sidecar: no time_scale"
-    lo, hi = TIME_SCALE_RANGE
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not lo <= scale <= hi:
+    try:
+        return check_time_scale(scale), "sidecar"
+    except ValueError:
+        lo, hi = TIME_SCALE_RANGE
         return 1.0, f"sidecar: time_scale {scale!r} outside {lo:g}-{hi:g}, not used"
-    return float(scale), "sidecar"
 
 
 def check_time_scale(scale: float) -> float:
