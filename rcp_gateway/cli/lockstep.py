@@ -30,10 +30,11 @@ def cmd_simulate(args) -> int:
         overwrite=args.overwrite) if args.record else None
     try:
         with _signals_raise() as stop_hook:
+            # the specs as given (simulate parses them as above): the JSON keeps them as written
             result = simulate(args.maneuver, args.algorithm, shadows=tuple(args.shadow), seed=args.seed,
                               vehicle=args.vehicle, rate_hz=args.rate_hz, maneuver_params=params,
-                              bus_listeners=(recorder,) if recorder else (), faults=faults,
-                              tick_hooks=(stop_hook,), sensor_faults=sensor_faults)
+                              bus_listeners=(recorder,) if recorder else (), faults=tuple(args.fault),
+                              tick_hooks=(stop_hook,), sensor_faults=tuple(args.sensor_fault))
     except BaseException as err:   # SIGINT/SIGTERM or an error: the recording is closed, not lost
         if recorder is not None:
             side = recorder.abort(type(err).__name__ if not isinstance(err, _Stopped) else err.signal_name)

@@ -117,7 +117,8 @@ def plot_runs(results: dict, path: Path, title: str | None = None) -> Path:
     from rcp_gateway.lockstep.run_plots import plot_runs as _plot, run_title
     if title is None:
         r = next(iter(results.values()))
-        title = run_title(r.maneuver, r.maneuver_params, r.seed, None, vehicle_recorded=False)
+        vehicle = r.inputs.get("vehicle")
+        title = run_title(r.maneuver, r.maneuver_params, r.seed, vehicle, vehicle_recorded=vehicle is not None)
     return _plot(results, path, title)
 
 

@@ -50,6 +50,7 @@ class RunResult:
     timing: dict = field(default_factory=dict)
     counters: dict = field(default_factory=dict)
     xcp: dict | None = None               # XCP session: counters, calibration changes (simulate(xcp=...))
+    inputs: dict = field(default_factory=dict)   # what a re-run needs besides the above (run_inputs)
 
     def to_dict(self) -> dict:
         """The JSON of a run (`--json`). Everything but `timing` is deterministic."""
@@ -62,6 +63,7 @@ class RunResult:
             "maneuver": self.maneuver,
             "maneuver_params": self.maneuver_params,
             "seed": self.seed,
+            **self.inputs,
             "fmvss126": fm,
             "interventions": self.interventions[self.algorithm]["count"],
             "intervention_counts": self.interventions[self.algorithm]["counts"],
@@ -116,6 +118,9 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
     is then given, not generated); the session's counters and calibration log are in the result.
     """
     maneuver_params = dict(maneuver_params or {})
+    inputs = run_inputs(maneuver, vehicle, rate_hz, faults, sensor_faults, plant_config=plant_config,
+                        controller_options=controller_options, evaluate_as=evaluate_as,
+                        gateway_config=gateway_config)
     vehicle_params = vehicle if isinstance(vehicle, VehicleParams) else load_vehicle(vehicle)
     man = maneuver if isinstance(maneuver, Maneuver) else make_maneuver(maneuver, **maneuver_params)
     if not man.duration <= MAX_LOCKSTEP_S:   # the truth is kept per 1 ms tick: ~20 MB per simulated minute
@@ -212,7 +217,88 @@ def simulate(maneuver: str | Maneuver = "sine-with-dwell", algorithm: str = "yaw
         counters["sensor_faults"] = dict(node.sensor_faults.samples)
     return RunResult(algorithm, tuple(shadows), maneuver, maneuver_params, seed, truth, gw,
                      evaluation, interventions, timing, counters,
-                     service.report() if service is not None else None)
+                     service.report() if service is not None else None, inputs)
+
+
+def _fault_spec(f, parse) -> tuple[str, bool]:
+    """(the spec of a fault as the JSON keeps it, whether parsing it back gives the same fault)."""
+    if isinstance(f, str):
+        return f, True
+    spec = str(f)
+    try:
+        return spec, parse(spec) == f
+    except ValueError:
+        return spec, False
+
+
+def run_inputs(maneuver, vehicle, rate_hz: float, faults=(), sensor_faults=(), *, plant_config=None,
+               controller_options=None, evaluate_as=None, gateway_config=None) -> dict:
+    """What a run used besides maneuver, maneuver_params, algorithm, shadows and seed, as its JSON
+    keeps it, so that `rerun` (the report's plots) runs the same closed loop again:
+    vehicle (the name or path given), rate_hz, faults and sensor_faults (their specs),
+    controller_options and evaluate_as where given. An input a JSON cannot hold (a Maneuver or
+    a changed VehicleParams object, a PlantConfig, a GatewayConfig beyond rate and algorithms, a
+    fault whose spec does not parse back to it) is named in "not_recorded": a re-run differs there."""
+    from rcp_gateway.wire.faults import parse_fault
+    from sim_plant.sensors import parse_sensor_fault
+    not_recorded = []
+    if isinstance(vehicle, VehicleParams):
+        name = vehicle.name
+        try:
+            same = load_vehicle(name) == vehicle
+        except (ValueError, OSError):
+            same = False
+        if not same and vehicle.source:
+            try:
+                name, same = vehicle.source, load_vehicle(vehicle.source) == vehicle
+            except (ValueError, OSError):
+                same = False
+        if not same:
+            not_recorded.append("vehicle (a VehicleParams that no vehicle file gives)")
+        vehicle = name
+    out = {"vehicle": str(vehicle), "rate_hz": float(rate_hz), "faults": [], "sensor_faults": []}
+    for key, given, parse in (("faults", faults, parse_fault), ("sensor_faults", sensor_faults, parse_sensor_fault)):
+        for i, f in enumerate(given):
+            spec, exact = _fault_spec(f, parse)
+            out[key].append(spec)
+            if not exact:
+                not_recorded.append(f"{key}[{i}] ({spec!r} does not parse back to the fault run)")
+    if controller_options:
+        out["controller_options"] = dict(controller_options)
+    if evaluate_as is not None:
+        out["evaluate_as"] = evaluate_as
+    if isinstance(maneuver, Maneuver):
+        not_recorded.append("maneuver (a Maneuver object: only its name and maneuver_params are kept)")
+    if plant_config is not None:
+        not_recorded.append("plant_config")
+    if gateway_config is not None and gateway_config != GatewayConfig(
+            rate_hz=gateway_config.rate_hz, algorithm=gateway_config.algorithm, shadows=gateway_config.shadows):
+        not_recorded.append("gateway_config (beyond rate_hz, algorithm and shadows)")
+    if not_recorded:
+        out["not_recorded"] = not_recorded
+    return out
+
+
+DEFAULT_VEHICLE = "suv-thesis"
+DEFAULT_RATE_HZ = 200.0
+
+
+def rerun_assumed(run: dict) -> list[str]:
+    """The inputs of a run JSON that a re-run takes as the defaults because the JSON does not
+    have them (a JSON written before simulate recorded them): vehicle, rate_hz, faults."""
+    return [k for k in ("vehicle", "rate_hz", "faults", "sensor_faults") if k not in run]
+
+
+def rerun(run: dict) -> RunResult:
+    """The closed loop of one `simulate --json` run (a RunResult.to_dict()) again, from its
+    recorded inputs: every run is deterministic, so the same results. What the JSON does not
+    have is the default (rerun_assumed: vehicle suv-thesis, 200 Hz, no faults)."""
+    return simulate(run["maneuver"], run["algorithm"], shadows=tuple(run.get("shadows") or ()),
+                    seed=run.get("seed", 0), maneuver_params=run.get("maneuver_params") or {},
+                    vehicle=run.get("vehicle", DEFAULT_VEHICLE), rate_hz=float(run.get("rate_hz", DEFAULT_RATE_HZ)),
+                    faults=tuple(run.get("faults") or ()), sensor_faults=tuple(run.get("sensor_faults") or ()),
+                    controller_options=run.get("controller_options") or None,
+                    evaluate_as=run.get("evaluate_as"))
 
 
 def driver_reference(truth: dict, vehicle: ControllerVehicleParams) -> np.ndarray:

@@ -196,10 +196,10 @@ def plot_sweep_heatmap(data: dict, path, value: str = "sideslip_max_deg"):
 
 def rerun(run: dict):
     """The closed loop of one `simulate --json` run again, from its recorded inputs (every run is
-    deterministic). The JSON does not name the vehicle: the default one (the title says so)."""
-    from rcp_gateway.lockstep.simulate import simulate
-    return simulate(run["maneuver"], run["algorithm"], shadows=tuple(run.get("shadows") or ()),
-                    seed=run.get("seed", 0), maneuver_params=run.get("maneuver_params") or {})
+    deterministic): lockstep.simulate.rerun. A JSON without its vehicle (written before simulate
+    recorded it): the default one (the title says so)."""
+    from rcp_gateway.lockstep.simulate import rerun as _rerun
+    return _rerun(run)
 
 
 def run_figure(run: dict, result=None):
