@@ -88,25 +88,35 @@ def cmd_run(args) -> int:
         xcp = config_from_args(args)
     except ValueError as err:
         raise CliError(str(err)) from None
+    from rcp_gateway.runtime.coverage import InputWait, gateway_coverage
+    # the wait for the plant's first complete set of inputs is not counted as missing inputs
+    # (runtime.coverage.InputWait); the gateway carries it so that every coverage of this run
+    # (the status lines too) leaves it out
+    wait = InputWait()
+
+    def watch(gw) -> None:
+        gw.input_wait = wait
+        wait.observe(gw)
     with _recording_closed_on_error(args, recorder, tap):
         gw = run_realtime(bus, config, vehicle=vehicle, duration=args.duration, time_scale=args.time_scale,
                           status_every=args.status_every, wrap_bus=wrap, realtime=args.realtime,
-                          rt_priority=args.rt_priority, rt_cpu=args.rt_cpu, xcp=xcp)
-    from rcp_gateway.runtime.coverage import gateway_coverage
-    cov = gateway_coverage(gw)
+                          rt_priority=args.rt_priority, rt_cpu=args.rt_cpu, xcp=xcp, on_cycle=watch)
+    cov = gateway_coverage(gw, wait)
     summary = {"algorithm": args.algorithm, "interface": bus.interface, "channel": str(bus.channel), "time_scale": args.time_scale,
                "interventions": {k: {"count": d.count, "episodes": [e.to_dict() for e in d.episodes],
                                      "coverage": cov[k]["coverage"], "status": cov[k]["status"],
                                      "safe_state_s": cov[k]["safe_state_s"]}
                                  for k, d in gw.interventions.items()},
                "intervention_counts": {k: d.counts() for k, d in gw.interventions.items()},
-               "timing": gw.timing(), "realtime": gw.realtime}
+               "timing": gw.timing(), "realtime": gw.realtime, "input_wait": wait.to_dict()}
     if gw.xcp is not None:   # XCP session: counters, calibration changes with time and old/new value
         summary["xcp"] = gw.xcp.report()
     if faults:   # counts since the last reconnect (a reopened bus gets a fresh fault layer)
         summary["faults"] = gw.bus.summary()
         print(format_fault_summary(summary["faults"]))
     from rcp_gateway.runtime.realtime import status_line
+    if wait.cycles or not wait.complete:
+        print(f"coverage: {wait.describe()}")
     print(status_line(gw))
     record_error = _finish_recording(args, recorder, tap, summary,
                                      {k: d.count for k, d in gw.interventions.items()}) if recorder else None

@@ -16,6 +16,13 @@ reports it with this summary beside it:
 The threshold is 95 % of the cycles: a few start-up cycles before the first frames and the
 odd late frame stay "covered"; a logger that dropped the yaw-rate frames for a tenth of the
 drive does not.
+
+A live run (`rcp-gateway run`) starts before the plant does: until the first complete set of
+inputs (every frame the gateway expects received once) it waits, and those cycles are not
+counted at all (InputWait: neither as cycles nor as missing inputs; the summary says how long
+it waited). A gap after the inputs arrived counts as missing, as everywhere. A lockstep run and
+a log's comparison have no such wait (the plant starts with the gateway; a log starts where it
+starts): they count every cycle.
 """
 from __future__ import annotations
 
@@ -52,11 +59,65 @@ def not_applicable_summary(missing: tuple[str, ...] | list[str]) -> dict:
             "threshold": COVERED_THRESHOLD, "safe_state_s": {}, "missing_inputs": list(missing)}
 
 
-def gateway_coverage(gateway) -> dict[str, dict]:
-    """Coverage of every algorithm the gateway ran (active and shadows)."""
-    return {name: coverage_summary(gateway.counters.cycles, gateway.fault_cycles[name],
-                                   gateway.config.period)
-            for name in gateway.interventions}
+class InputWait:
+    """The gateway's wait for its first complete set of inputs, watched after every cycle
+    (`observe(gateway)`, e.g. as run_realtime's on_cycle): the cycles until then and their
+    safe-state cycles by fault, which gateway_coverage then leaves out. "Complete": every frame
+    the gateway expects (its snapshot's `expected`) has been received at least once; what
+    happens after that (a gap, a late frame) is counted as usual."""
+
+    def __init__(self):
+        self.complete = False            # the first complete set of inputs has arrived
+        self.cycles = 0                  # the gateway's cycles before it
+        self.fault_cycles: dict[str, dict[str, int]] = {}   # their safe-state cycles, by algorithm and fault
+        self.period = 0.0
+
+    def observe(self, gateway) -> None:
+        if self.complete:
+            return
+        snap = gateway.snapshot
+        received = snap.received_at
+        if all(f in received for f in snap.expected):
+            self.complete = True          # this cycle had them all: it counts, and so on from here
+            return
+        self.cycles = gateway.counters.cycles
+        self.fault_cycles = {name: dict(c) for name, c in gateway.fault_cycles.items()}
+        self.period = gateway.config.period
+
+    @property
+    def waited_s(self) -> float:
+        return round(self.cycles * self.period, 9)
+
+    def to_dict(self) -> dict:
+        return {"waited_s": self.waited_s, "cycles": self.cycles, "complete": self.complete}
+
+    def describe(self) -> str:
+        """'waited 1.23 s (246 cycles) for the first inputs, not counted as missing' (or: none came)."""
+        if not self.complete:
+            return (f"no complete set of inputs in {self.waited_s:.2f} s ({self.cycles} cycles): "
+                    f"the plant never sent every frame")
+        return (f"waited {self.waited_s:.2f} s ({self.cycles} cycles) for the first inputs "
+                f"(the plant not yet sending): not counted as missing")
+
+
+def gateway_coverage(gateway, wait: InputWait | None = None) -> dict[str, dict]:
+    """Coverage of every algorithm the gateway ran (active and shadows). wait (default: the
+    gateway's `input_wait`, set by `rcp-gateway run`): the cycles before the first complete set
+    of inputs are left out (InputWait); without one every cycle counts (lockstep, compare)."""
+    if wait is None:
+        wait = getattr(gateway, "input_wait", None)
+    cycles, period = gateway.counters.cycles, gateway.config.period
+    out = {}
+    for name in gateway.interventions:
+        faults = gateway.fault_cycles[name]
+        if wait is not None and wait.cycles:
+            before = wait.fault_cycles.get(name, {})
+            faults = {k: n - before.get(k, 0) for k, n in faults.items() if n - before.get(k, 0) > 0}
+            out[name] = coverage_summary(cycles - wait.cycles, faults, period)
+            out[name]["waited_for_inputs_s"] = wait.waited_s
+        else:
+            out[name] = coverage_summary(cycles, faults, period)
+    return out
 
 
 def format_count(count: int | None, cov: Mapping | None) -> str:
