@@ -92,27 +92,33 @@ class CommandSourceMonitor:
     def check(self, t: float) -> bool:
         """Update and return the condition at time t."""
         edge = t - self.window
+        c, s, k = self._commands, self._statuses, self._conflicts
         if self._settled:
             # Nothing arrived since the last check: unless a time leaves the window, the
             # queues are as the last check left them, and a second check on the same queues
             # changes nothing (an episode it starts or ends would have been started or ended
             # by the first). This is most ticks of the plant node.
-            c, s, k = self._commands, self._statuses, self._conflicts
             if not ((c and c[0] <= edge) or (s and s[0] <= edge) or (k and k[0] <= edge)):
-                return self.ambiguous
-        for q in (self._commands, self._statuses, self._conflicts):
-            while q and q[0] <= edge:
-                q.popleft()
+                episodes = self.episodes
+                return bool(episodes) and episodes[-1].end is None       # self.ambiguous
+        # (the three queues one after the other, as a loop over them did)
+        while c and c[0] <= edge:
+            c.popleft()
+        while s and s[0] <= edge:
+            s.popleft()
+        while k and k[0] <= edge:
+            k.popleft()
         self._settled = True
-        expected = max(self.WINDOW_CYCLES, len(self._statuses))
-        reason = ("conflict" if len(self._conflicts) >= self.CONFLICT_CYCLES
-                  else "rate" if len(self._commands) > self.RATE_FACTOR * expected else None)
-        if not self.ambiguous:
+        expected = max(self.WINDOW_CYCLES, len(s))
+        reason = ("conflict" if len(k) >= self.CONFLICT_CYCLES
+                  else "rate" if len(c) > self.RATE_FACTOR * expected else None)
+        episodes = self.episodes
+        if not (episodes and episodes[-1].end is None):           # not self.ambiguous
             if reason:
-                self.episodes.append(Episode(t, reason))
-        elif not self._conflicts and len(self._commands) <= self.RATE_FACTOR * expected:
-            self.episodes[-1].end = t      # a whole window without either sign
-        return self.ambiguous
+                episodes.append(Episode(t, reason))
+        elif not k and len(c) <= self.RATE_FACTOR * expected:
+            episodes[-1].end = t      # a whole window without either sign
+        return bool(episodes) and episodes[-1].end is None
 
 
 def print_command_source(node: dict) -> None:

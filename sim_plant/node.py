@@ -93,16 +93,18 @@ class PlantNode:
         self._cycle = {f: codec.cycle_time(f) for f in frames}
         # per frame: (signal, is its alive counter), so a send only looks values up
         self._plan = {f: tuple((sig, sig.endswith("_counter")) for sig in self._signals[f]) for f in frames}
-        # The schedule, per frame: [due, k, name, cycle, plan, fast]: its absolute schedule
+        # The schedule, per frame: [due, k, name, cycle, plan, fast, encode]: its absolute schedule
         # start + k * cycle and that time for the k now; fast: the codec may encode it from
         # the measurements and the alive count (Codec.message_from: the alive counter this node
-        # fills in is the one the codec knows as the frame's)
+        # fills in is the one the codec knows as the frame's); encode: then message_from's
+        # function (Codec.message_from_function; None: message_from would say None)
         self._entries = {}
         for f in frames:
             counters = tuple(sig for sig, counter in self._plan[f] if counter)
             known = codec.counter_signal(f)
             fast = counters == ((known,) if known is not None else ())
-            self._entries[f] = [start + 0 * self._cycle[f], 0, f, self._cycle[f], self._plan[f], fast]
+            self._entries[f] = [start + 0 * self._cycle[f], 0, f, self._cycle[f], self._plan[f], fast,
+                                codec.message_from_function(f) if fast else None]
         self.frames = frames
         self._start = start
         self._next_due = start                           # earliest start + k * cycle of any frame
@@ -113,6 +115,9 @@ class PlantNode:
         self._status_id = codec.frame_id(STATUS_FRAME)
         # 0x3A1 only where there are machines to obey it
         self._motor_id = codec.frame_id(MOTOR_COMMAND_FRAME) if has_motors else None
+        # decode()'s fused function for the two frames the HCU takes (None: decode() alone)
+        self._fast_command = (codec.frame_function(self._command_id), COMMAND_FRAME)
+        self._fast_status = (codec.frame_function(self._status_id), STATUS_FRAME)
         self.counters = NodeCounters()
         self.command_source = CommandSourceMonitor(codec.cycle_time(COMMAND_FRAME))
         self.last_status: dict | None = None
@@ -135,7 +140,14 @@ class PlantNode:
 
     def tick(self, t: float) -> None:
         self._receive(t)
-        self._check_command_source(t)
+        # _check_command_source(t), written out (every non-idle tick)
+        src = self.command_source
+        src.check(t)
+        counters = self.counters
+        counters.command_conflict_cycles = src.conflict_cycles
+        counters.commands_duplicate = src.duplicates
+        if src.episodes:
+            counters.command_source_episodes = [e.to_dict() for e in src.episodes]
         if self.defer_steps and self._next_due > t + 1e-9:
             self._owed = t      # nothing due to send (_send_due would return at once): step later
             return
@@ -163,6 +175,19 @@ class PlantNode:
             self.plant.advance_to(self._owed)
             self._owed = None
 
+    def _decode(self, msg, fast):
+        """self.codec.decode(msg) of a standard-ID 0x3A0 or 0x3B0 (fast: the codec's
+        frame_function of its ID and the frame's name): the fused function where it decides,
+        counted as decode() counts it, else decode() itself (which rejects or decodes, counting
+        either)."""
+        function, name = fast
+        if function is not None and not (msg.is_error_frame or msg.is_remote_frame or msg.is_fd):
+            frame = function(msg.data, msg.timestamp)
+            if frame is not None:
+                self.codec.stats.decoded[name] += 1
+                return frame
+        return self.codec.decode(msg)
+
     def _receive(self, t: float) -> None:
         recv, command_id, status_id, motor_id = self.bus.recv, self._command_id, self._status_id, self._motor_id
         counters = self.counters
@@ -181,32 +206,34 @@ class PlantNode:
             if (frame_id != command_id and frame_id != status_id) or msg.is_extended_id:
                 continue   # other nodes' sensor frames: not for the HCU
             try:
-                frame = self.codec.decode(msg)
+                frame = self._decode(msg, self._fast_command if frame_id == command_id else self._fast_status)
             except FrameError:
                 if frame_id == command_id:
                     counters.commands_rejected += 1   # invalid command: HCU timeout keeps running
                 continue
             src = self.command_source
-            was_ambiguous = src.ambiguous
-            if frame.frame_id == command_id:
+            episodes = src.episodes
+            was_ambiguous = bool(episodes) and episodes[-1].end is None    # src.ambiguous
+            if frame_id == command_id:      # (decode keeps the ID: frame.frame_id)
                 v = frame.values
                 k0, k1, k2, k3 = self._targets
-                target = (v[k0], v[k1], v[k2], v[k3])
-                mode = v["control_mode"]
-                src.command((*target, mode), t)
+                content = (v[k0], v[k1], v[k2], v[k3], v["control_mode"])
+                src.command(content, t)
                 if src.check(t):
                     counters.commands_ignored += 1
                 else:
                     self.catch_up()   # the steps of the ticks before ran with the command before
-                    self.plant.command(target, mode, t)
+                    self.plant.command(content[:4], content[4], t)
                 counters.commands_received += 1
                 self.last_command_t = t
             else:
                 counters.status_received += 1
-                self.last_status = dict(frame.values)
-                src.status(int(frame.values["cycle_counter"]), t)
+                values = frame.values
+                self.last_status = dict(values)
+                src.status(int(values["cycle_counter"]), t)
                 src.check(t)
-            if src.ambiguous and not was_ambiguous:
+            episodes = src.episodes
+            if not was_ambiguous and episodes and episodes[-1].end is None:    # src.ambiguous now
                 self.catch_up()
                 self.plant.command((0.0, 0.0, 0.0, 0.0), MODE_PASSIVE, t)   # release: see the docstring
                 counters.conditions[CONDITION] += 1
@@ -232,19 +259,27 @@ class PlantNode:
             self.counters.command_source_episodes = [e.to_dict() for e in src.episodes]
 
     def _send_due(self, t: float) -> None:
-        eps = 1e-9
-        if self._next_due > t + eps:
+        limit = t + 1e-9
+        if self._next_due > limit:
             return          # (most ticks: every frame's due time is the one below, unchanged)
         measurements = None
         start, codec, send, counters, alive_of = self._start, self.codec, self.bus.send, self.counters, self._alive
+        encoded = codec.stats.encoded
+        next_due = math.inf           # min(entry[0] for entry in self._schedule) once they are moved on
         for entry in self._schedule:
-            if entry[0] > t + eps:
+            due = entry[0]
+            if due > limit:
+                if due < next_due:
+                    next_due = due
                 continue
-            due, k, name, cycle, plan, fast = entry
+            _, k, name, cycle, plan, fast, encode = entry
             # a frame is sent once per tick even if ticks are coarser than its cycle
-            while start + k * cycle <= t + eps:
+            while start + k * cycle <= limit:
                 k += 1
-            entry[0], entry[1] = start + k * cycle, k
+            due = entry[0] = start + k * cycle
+            entry[1] = k
+            if due < next_due:
+                next_due = due
             if measurements is None:
                 measurements = self.plant.measurements()
                 if self._motor_id is not None:    # the machines' own torque estimate: the true torque
@@ -252,7 +287,7 @@ class PlantNode:
                 if self.sensor_faults is not None:
                     measurements = self.sensor_faults.apply(t, measurements)
             alive = alive_of[name] % 16
-            msg = codec.message_from(name, measurements, alive, t) if fast else None
+            msg = encode(measurements, alive, t) if encode is not None else None   # Codec.message_from
             if msg is None:       # (the general path: it also says what it refuses)
                 values = {sig: alive if counter else measurements[sig] for sig, counter in plan}
                 alive_of[name] += 1
@@ -262,10 +297,11 @@ class PlantNode:
                     counters.encode_errors[name] += 1
                     continue
             else:
+                encoded[name] += 1
                 alive_of[name] += 1
             try:
                 send(msg, timeout=0.0)
                 counters.frames_sent += 1
             except can.CanError:
                 counters.send_errors += 1
-        self._next_due = min((entry[0] for entry in self._schedule), default=math.inf)
+        self._next_due = next_due

@@ -530,6 +530,23 @@ class Codec:
             return msg
         return None
 
+    def message_from_function(self, name: str):
+        """The fused function behind message_from(name, ...), or None where message_from(name,
+        ...) always returns None (no compiled layout): fn(source, count, timestamp) returns what
+        message_from returns, but does NOT count it; the caller adds 1 to stats.encoded[name]
+        for every Message it returns (a node that sends a frame hundreds of times a second,
+        without message_from's look-ups per frame)."""
+        return self._spec_by_name(name).fast_message_from
+
+    def frame_function(self, frame_id: int):
+        """The fused decode behind decode() for the data frames of one ID, or None (no compiled
+        layout): fn(msg.data, msg.timestamp) returns decode(msg)'s Frame for a classic data frame
+        (not error, remote, extended or FD), or None where decode(msg) must decide (it then
+        rejects or decodes on its general path); it does NOT count: the caller adds 1 to
+        stats.decoded[frame name] for every Frame it returns."""
+        spec = self._by_id.get(frame_id)
+        return None if spec is None else spec.fast_frame
+
     def command_message(self, target_pressure_bar: Sequence[float], control_mode: int,
                         timestamp: float = 0.0) -> can.Message:
         """0x3A0 from four target pressures (FL, FR, RL, RR) in bar and a Control Mode."""
