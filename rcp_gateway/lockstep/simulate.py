@@ -315,7 +315,17 @@ def driver_reference(truth: dict, vehicle: ControllerVehicleParams) -> np.ndarra
     out = np.empty_like(t)
     t_prev = 0.0
     v0 = float(truth["speed"][0])
-    for i, (ti, swa) in enumerate(zip(t, truth["steering_wheel_angle"])):
+    steer = truth["steering_wheel_angle"]
+    if t.dtype == np.float64 and steer.dtype == np.float64:
+        # Python floats instead of numpy scalars (.tolist(): the same doubles): the same IEEE
+        # operations in the same order, half the time (numpy scalar arithmetic is slow);
+        # tests/test_simulate_inputs.py checks the array bit for bit against the numpy-scalar loop
+        ratio, update = vehicle.steering_ratio, model.update
+        for i, (ti, swa) in enumerate(zip(t.tolist(), steer.tolist())):
+            out[i] = update(swa / ratio, v0, ti - t_prev if i else t[1] - t[0]).yaw_rate_ref
+            t_prev = ti
+        return out
+    for i, (ti, swa) in enumerate(zip(t, steer)):
         vx = v0
         out[i] = model.update(swa / vehicle.steering_ratio, vx, ti - t_prev if i else t[1] - t[0]).yaw_rate_ref
         t_prev = ti
