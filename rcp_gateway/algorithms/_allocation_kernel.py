@@ -234,3 +234,225 @@ def entry_points(dispatchers):
         except (AttributeError, IndexError, KeyError):
             out.append(d)
     return tuple(out)
+
+
+# =========================================================================== brakes + motors
+#
+# BlendedAllocator.step()'s and advance()'s float work (allocation.py's general code: bounds(),
+# predicted(), _weights(), effectiveness()'s columns, _solve() around its numpy and osqp calls,
+# advance()), on one work array per allocator whose layout depends on the number of actuators n
+# and the longest dead-time pipeline D: a header (n, D, the regions' offsets, as floats), then
+# the regions below, each starting on a 64-byte boundary (what numpy's BLAS reads: WBT, N2T, VEC,
+# U). The actuators' dead-time pipelines live here in a fixed-shape n x D block (each row's
+# first DEAD[i] entries, oldest first), with their modelled outputs in OUT: the state of the one
+# BlendState object the allocator returned last (allocation.py keeps which).
+#
+#   _blend_columns(w, Bb, E): E (n x 3) = the effectiveness per N m of each actuator from the
+#       brakes' effectiveness Bb (3 x 4): Bb[r, wheel] / gain, negated for a machine.
+#   _blend_prepare(w, E, s, flags): s = (mz, yaw-rate error, fx demand, fy demand, OSQP_INFTY),
+#       flags HAS_FXD | HAS_FYD. The predicted state, the bounds, W_u; 0 if the bounds pin every
+#       actuator (U = LO: the command), else WBT, N2T, VEC, the clipped scaled bounds and 1;
+#       -1 if a value is not finite (the caller takes the general code).
+#   _blend_hessian(w, M): M = WB' WB (numpy's); the n(n+1)/2 Px entries.
+#   _blend_finish(w, x): the exact-bound clip of osqp's x into U (PICK[i] 1.0 where x s was
+#       kept, which the general code leaves a numpy scalar); -1 if x is not finite (nothing
+#       written).
+#   _blend_advance(w): the state advanced by the command in U.
+B_HEADER = 24         # n, D, the regions' offsets (19 floats), rounded up to 64 bytes
+B_REGIONS = ("WBT", "N2T", "VEC", "U", "PRED", "LO", "UP", "LOS", "UPS", "WU", "PX", "PICK", "OUT", "PIPE",
+             "DEAD", "AC", "G")
+B_AC = 13          # per actuator: k, dy_min, dy_max, lower, upper, lim lower, lim upper, down, rise,
+#                    scale, is brake, wheel, gain
+B_G = 16           # wv without / with fy (x, y, z), zeta, dynamic, wfe, calm, urgent, motor, fixed brake,
+#                    fixed motor
+(O_WBT, O_N2T, O_VEC, O_U, O_PRED, O_LO, O_UP, O_LOS, O_UPS, O_WU, O_PX, O_PICK, O_OUT, O_PIPE, O_DEAD, O_AC,
+ O_G) = range(2, 2 + len(B_REGIONS))
+
+
+def blend_layout(n, d):
+    """{region: offset} and the work array's size for n actuators and pipelines up to d."""
+    sizes = dict(WBT=3 * n, N2T=3 * n, VEC=3, U=n, PRED=n, LO=n, UP=n, LOS=n, UPS=n, WU=n, PX=n * (n + 1) // 2,
+                 PICK=n, OUT=n, PIPE=n * max(d, 1), DEAD=n, AC=B_AC * n, G=B_G)
+    off, at = {}, B_HEADER
+    for name in B_REGIONS:
+        off[name] = at
+        at += -(-sizes[name] // 8) * 8
+    return off, at
+
+
+def _blend_columns(w, Bb, E):
+    n = int(w[0])
+    o_ac = int(w[O_AC])
+    for i in range(n):
+        ac = o_ac + B_AC * i
+        wheel = int(w[ac + 11])
+        gain = w[ac + 12]
+        for r in range(3):
+            v = Bb[r, wheel] / gain
+            E[i, r] = v if w[ac + 10] != 0.0 else -v
+    return 0
+
+
+def _blend_prepare(w, E, s, flags):
+    n, dmax = int(w[0]), int(w[1])
+    o_ac, o_g, o_out, o_pipe, o_dead = int(w[O_AC]), int(w[O_G]), int(w[O_OUT]), int(w[O_PIPE]), int(w[O_DEAD])
+    o_pred, o_lo, o_up, o_wu = int(w[O_PRED]), int(w[O_LO]), int(w[O_UP]), int(w[O_WU])
+    mz, err, fxd, fyd, inf = s
+    if not (math.isfinite(fxd) and math.isfinite(fyd)):
+        return -1
+    # predicted(), bounds()
+    for i in range(n):
+        ac = o_ac + B_AC * i
+        y = w[o_out + i]
+        if not math.isfinite(y):
+            return -1
+        for j in range(int(w[o_dead + i])):
+            u = w[o_pipe + dmax * i + j]
+            if not math.isfinite(u):
+                return -1
+            # allocation._LagStep: the lag, the rate limits, the position limits (min/max as
+            # the comparisons the builtins make)
+            dy = (u - y) * w[ac]
+            dy = w[ac + 1] if w[ac + 1] > dy else dy
+            dy = w[ac + 2] if w[ac + 2] < dy else dy
+            y = y + dy
+            y = w[ac + 3] if w[ac + 3] > y else y
+            y = w[ac + 4] if w[ac + 4] < y else y
+        w[o_pred + i] = y
+        low, high = y - w[ac + 7], y + w[ac + 8]
+        w[o_lo + i] = low if low > w[ac + 5] else w[ac + 5]                 # max(m.lower, low)
+        w[o_up + i] = high if high < w[ac + 6] else w[ac + 6]               # min(m.upper, high)
+    # _weights()
+    g = o_g
+    if w[g + 7] != 0.0:
+        wfe = w[g + 8]
+        if wfe > 0:
+            k = abs(err) / wfe
+            k = 1.0 if 1.0 < k else k                                       # min(k, 1.0)
+        else:
+            k = 1.0
+        wb, wm = w[g + 9] + (w[g + 10] - w[g + 9]) * k, w[g + 11]
+    else:
+        wb, wm = w[g + 12], w[g + 13]
+    for i in range(n):
+        w[o_wu + i] = wb if w[o_ac + B_AC * i + 10] != 0.0 else wm
+    o_u = int(w[O_U])
+    fixed = True
+    for i in range(n):
+        if not w[o_up + i] <= w[o_lo + i]:
+            fixed = False
+    if fixed:
+        for i in range(n):
+            w[o_u + i] = w[o_lo + i]
+            w[int(w[O_PICK]) + i] = 0.0
+        return 0
+    # _solve(): WB = W_v B diag(scale) as WB' (n x 3), -2 WB', the weighted demand, the scaled bounds
+    if flags & 2:
+        wvx, wvy, wvz = w[g + 3], w[g + 4], w[g + 5]
+    else:
+        wvx, wvy, wvz = w[g], w[g + 1], w[g + 2]
+    o_wbt, o_n2t, o_vec = int(w[O_WBT]), int(w[O_N2T]), int(w[O_VEC])
+    o_los, o_ups = int(w[O_LOS]), int(w[O_UPS])
+    for i in range(n):
+        sc = w[o_ac + B_AC * i + 9]
+        e0 = wvx * (E[i, 0] * sc)
+        e1 = wvy * (E[i, 1] * sc)
+        e2 = wvz * (E[i, 2] * sc)
+        w[o_wbt + 3 * i] = e0
+        w[o_wbt + 3 * i + 1] = e1
+        w[o_wbt + 3 * i + 2] = e2
+        w[o_n2t + 3 * i] = -2.0 * e0
+        w[o_n2t + 3 * i + 1] = -2.0 * e1
+        w[o_n2t + 3 * i + 2] = -2.0 * e2
+        lo = w[o_lo + i] / sc
+        up = w[o_up + i] / sc
+        w[o_los + i] = -inf if lo < -inf else lo
+        w[o_ups + i] = inf if up > inf else up
+    w[o_vec] = wvx * (fxd if flags & 1 else 0.0)
+    w[o_vec + 1] = wvy * (fyd if flags & 2 else 0.0)
+    w[o_vec + 2] = wvz * mz
+    return 1
+
+
+def _blend_hessian(w, M):
+    n = int(w[0])
+    o_wu, o_px, zeta = int(w[O_WU]), int(w[O_PX]), w[int(w[O_G]) + 6]
+    zoff = zeta * 0.0
+    k = 0
+    for j in range(n):                  # the full upper triangle, column-major
+        for i in range(j + 1):
+            if i == j:
+                wu = w[o_wu + i]
+                w[o_px + k] = 2.0 * (M[i, j] + zeta * (wu * wu))
+            else:
+                w[o_px + k] = 2.0 * (M[i, j] + zoff)
+            k += 1
+    return 0
+
+
+def _blend_advance(w):
+    """advance(): every pipeline takes its command from U; its oldest acts on the output."""
+    n, dmax = int(w[0]), int(w[1])
+    o_ac, o_out, o_pipe, o_dead, o_u = int(w[O_AC]), int(w[O_OUT]), int(w[O_PIPE]), int(w[O_DEAD]), int(w[O_U])
+    for i in range(n):
+        d = int(w[o_dead + i])
+        u = w[o_u + i]
+        if d == 0:
+            first = u
+        else:
+            row = o_pipe + dmax * i
+            first = w[row]
+            for j in range(d - 1):
+                w[row + j] = w[row + j + 1]
+            w[row + d - 1] = u
+        ac = o_ac + B_AC * i
+        y = w[o_out + i]
+        dy = (first - y) * w[ac]                                            # _LagStep, as above
+        dy = w[ac + 1] if w[ac + 1] > dy else dy
+        dy = w[ac + 2] if w[ac + 2] < dy else dy
+        y = y + dy
+        y = w[ac + 3] if w[ac + 3] > y else y
+        w[o_out + i] = w[ac + 4] if w[ac + 4] < y else y
+    return 0
+
+
+def _blend_finish(w, x):
+    n = int(w[0])
+    for i in range(n):
+        if not math.isfinite(x[i]):
+            return -1
+    o_ac, o_lo, o_up, o_u, o_pick = int(w[O_AC]), int(w[O_LO]), int(w[O_UP]), int(w[O_U]), int(w[O_PICK])
+    for i in range(n):
+        v = x[i] * w[o_ac + B_AC * i + 9]
+        low, hi = w[o_lo + i], w[o_up + i]
+        kept = 1.0
+        if low > v:                                                         # max(v * s, low)
+            v = low
+            kept = 0.0
+        if hi < v:                                                          # min(., hi)
+            v = hi
+            kept = 0.0
+        w[o_u + i] = v
+        w[o_pick + i] = kept
+    return 0
+
+
+_blend_compiled = None
+
+
+def blend_compiled():
+    """(columns, prepare, hessian, finish, advance), compiled on first use (or loaded from
+    numba's cache), one explicit signature each; None without numba or with NUMBA_DISABLE_JIT."""
+    global _blend_compiled
+    if _blend_compiled is None and numba is not None and not numba.config.DISABLE_JIT:
+        r1, r2 = types.Array(float64, 1, "C", readonly=True), types.Array(float64, 2, "C", readonly=True)
+        a1, a2 = float64[::1], float64[:, ::1]
+        sigs = ((_blend_columns, int64(a1, r2, a2)), (_blend_prepare, int64(a1, r2, types.UniTuple(float64, 5), int64)),
+                (_blend_hessian, int64(a1, a2)), (_blend_finish, int64(a1, r1)), (_blend_advance, int64(a1)))
+        try:
+            _blend_compiled = tuple(numba.njit(sig, cache=True, fastmath=False, error_model="python")(f)
+                                    for f, sig in sigs)
+        except RuntimeError:       # no writable cache location: compile without the cache
+            _blend_compiled = tuple(numba.njit(sig, cache=False, fastmath=False, error_model="python")(f)
+                                    for f, sig in sigs)
+    return _blend_compiled

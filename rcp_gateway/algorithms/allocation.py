@@ -92,6 +92,8 @@ _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
 
 _new, _setattr = object.__new__, object.__setattr__
+_isfinite = math.isfinite
+_f64 = np.float64
 
 
 def _result(p, yaw, fx, lo, up, status, iters):
@@ -685,6 +687,13 @@ class BlendResult:
     status: str
 
 
+# BlendState and BlendResult are built on the compiled path by filling their __dict__ (as
+# AllocationResult above): only while that is what their __init__ does
+_STATE_PLAIN = dict_fill_is_init(BlendState, ("output", "pipeline"))
+_BLEND_PLAIN = dict_fill_is_init(BlendResult, ("brake_torque", "motor_torque", "command", "lower", "upper",
+                                               "predicted", "realised", "weights", "status"))
+
+
 def _lag_step(y: float, u: float, m: ActuatorModel, ts: float) -> float:
     """The actuator model's output one sample on (after its dead time): lag, rate limits."""
     dy = (u - y) * (1.0 - math.exp(-ts / m.lag))
@@ -752,6 +761,83 @@ class BlendedAllocator:
         self._eff_key = None        # the brake effectiveness the cached matrix was built from
         self._eff = None
         self._eff_cols = None       # the same matrix as its columns of floats
+        self._eff_t = None          # its transpose (n x 3, C order), what the compiled code reads
+        self._inf = None
+        self._cur = None            # the BlendState whose output and pipelines the work array holds
+        self._bfast = self._blend_fast_path()
+
+    def _blend_fast_path(self):
+        """The compiled functions (_allocation_kernel's blended part), the work array and its
+        views; None (the general code only) without numba or where a number the float work
+        uses is not a plain float (an int keeps Python's int arithmetic and result types in
+        the general code), or an actuator's wheel is not one of the four."""
+        c, n = self.cfg, self.n
+        floats = [c.zeta, c.brake_weight_calm, c.brake_weight_urgent, c.motor_weight, c.weight_full_error,
+                  c.fixed_brake_weight, c.fixed_motor_weight, *self._wv_floats[False], *self._wv_floats[True],
+                  *self._scale_floats]
+        for m, st, lim in zip(self.actuators, self._steps, self._limits):
+            floats += [m.lower, m.upper, st.k, st.dy_min, st.dy_max, st.lower, st.upper, *lim]
+        for wheel, gain, _ in self._columns:
+            if type(wheel) is not int or not 0 <= wheel < 4:
+                return None
+            floats.append(gain)
+        if (not all(type(x) is float for x in floats) or type(c.dynamic) is not bool
+                or not (_BLEND_PLAIN and _STATE_PLAIN)):
+            return None
+        compiled = _K.blend_compiled()
+        if compiled is None:
+            return None
+        dmax = max(self._dead)
+        off, size = _K.blend_layout(n, dmax)
+        buf = np.zeros(size + 8)
+        w = buf[(-buf.ctypes.data % 64) // 8:][:size]
+        w[0], w[1] = n, dmax
+        for k, name in enumerate(_K.B_REGIONS):
+            w[2 + k] = off[name]
+        for i, (m, st, lim, sc, (wheel, gain, brake), d) in enumerate(zip(
+                self.actuators, self._steps, self._limits, self._scale_floats, self._columns, self._dead)):
+            w[off["AC"] + _K.B_AC * i:off["AC"] + _K.B_AC * (i + 1)] = (
+                st.k, st.dy_min, st.dy_max, st.lower, st.upper, lim[0], lim[1], lim[2], lim[3], sc,
+                1.0 if brake else 0.0, wheel, gain)
+            w[off["DEAD"] + i] = d
+        g = off["G"]
+        w[g:g + 14] = (*self._wv_floats[False], *self._wv_floats[True], c.zeta, 1.0 if c.dynamic else 0.0,
+                       c.weight_full_error, c.brake_weight_calm, c.brake_weight_urgent, c.motor_weight,
+                       c.fixed_brake_weight, c.fixed_motor_weight)
+        view = {name: w[off[name]:off[name] + size_] for name, size_ in
+                (("U", n), ("PRED", n), ("LO", n), ("UP", n), ("LOS", n), ("UPS", n), ("WU", n),
+                 ("PX", n * (n + 1) // 2), ("PICK", n), ("OUT", n), ("VEC", 3))}
+        WBT = w[off["WBT"]:off["WBT"] + 3 * n].reshape(n, 3)      # WB' as the general code's: C order, and
+        N2T = w[off["N2T"]:off["N2T"] + 3 * n].reshape(n, 3)      # WB its F-order transpose (the same buffer)
+        pipe = w[off["PIPE"]:off["PIPE"] + n * max(dmax, 1)].reshape(n, max(dmax, 1))
+        # the brakes and machines summed per wheel: the usual layout (4 brakes FL..RR, then
+        # none or 4 machines FL..RR) written out, any other one in a loop
+        plan = tuple((brake, wheel) for wheel, _, brake in self._columns)
+        usual = plan in (tuple((True, k) for k in range(4)),
+                         tuple((True, k) for k in range(4)) + tuple((False, k) for k in range(4)))
+        return (*_K.entry_points(compiled), w, WBT, WBT.T, N2T, view["VEC"], view["U"], view["PRED"],
+                view["LO"], view["UP"], view["LOS"], view["UPS"], view["WU"], view["PX"], view["PICK"],
+                view["OUT"], pipe, plan, usual)
+
+    def _load(self, state) -> bool:
+        """Put a BlendState the work array does not hold into it; False (the general code)
+        if it is not one of this allocator's shape with plain floats."""
+        if type(state) is not BlendState:
+            return False
+        out, pipes = state.output, state.pipeline
+        if type(out) is not tuple or type(pipes) is not tuple or len(out) != self.n or len(pipes) != self.n:
+            return False
+        for y, p, d in zip(out, pipes, self._dead):
+            if type(y) is not float or type(p) is not tuple or len(p) != d or not all(type(u) is float for u in p):
+                return False
+        fast = self._bfast
+        fast[19][:] = out
+        pipe = fast[20]
+        for i, (p, d) in enumerate(zip(pipes, self._dead)):
+            if d:
+                pipe[i, :d] = p
+        self._cur = state
+        return True
 
     def initial_state(self) -> BlendState:
         return BlendState(tuple(0.0 for _ in self.actuators),
@@ -778,6 +864,17 @@ class BlendedAllocator:
         """3 x n: [Fx; Fy; Mz] per N m of each actuator's torque. Read-only: kept and handed
         out again while the brakes' effectiveness() is the same (the same angle)."""
         key = _effectiveness(self.vehicle, steer_angle)
+        if key is not self._eff_key and self._bfast is not None:
+            # the same columns, compiled: E = B' (n x 3, C order), B its transpose as before
+            E = np.empty((self.n, 3))
+            try:
+                self._bfast[0](self._bfast[5], key[0], E)
+                ok = True
+            except Exception:       # a gain of 0...: the general code, its error
+                ok = False
+            if ok:
+                E.flags.writeable = False
+                self._eff_key, self._eff, self._eff_cols, self._eff_t = key, E.T, E.tolist(), E
         if key is not self._eff_key:
             rows = key[1]                                     # per bar of brake pressure
             cols = []
@@ -786,7 +883,7 @@ class BlendedAllocator:
                 cols.append(per_nm if brake else [-x for x in per_nm])
             B = np.array(cols).T
             B.flags.writeable = False
-            self._eff_key, self._eff, self._eff_cols = key, B, cols
+            self._eff_key, self._eff, self._eff_cols, self._eff_t = key, B, cols, None
         return self._eff
 
     def predicted(self, state: BlendState) -> list[float]:
@@ -810,6 +907,92 @@ class BlendedAllocator:
     def step(self, state: BlendState, yaw_moment_demand: float, steer_angle: float = 0.0,
              yaw_rate_error: float = 0.0, longitudinal_demand: float | None = None,
              lateral_demand: float | None = None) -> tuple[BlendResult, BlendState]:
+        """One sample: the bounds around the predicted state, the QP, the state advanced by
+        the command. The float work runs compiled (_allocation_kernel) for plain finite floats
+        and a state of plain floats; everything else takes _step_general(), the reference the
+        fast path is tested against (tests/test_perf_alloc5.py): the same results to the bit
+        (and the same types: a command entry the clip kept is a numpy scalar there), the same
+        errors."""
+        fast = self._bfast
+        fxd, fyd = longitudinal_demand, lateral_demand
+        if (fast is None or type(yaw_moment_demand) is not float or type(steer_angle) is not float
+                or type(yaw_rate_error) is not float or (fxd is not None and type(fxd) is not float)
+                or (fyd is not None and type(fyd) is not float)
+                or not (_isfinite(yaw_moment_demand) and _isfinite(steer_angle) and _isfinite(yaw_rate_error))
+                or (state is not self._cur and not self._load(state))):
+            return self._step_general(state, yaw_moment_demand, steer_angle, yaw_rate_error, fxd, fyd)
+        (_, prepare, hessian, finish, advance, w, WBT, WB, N2T, vec, U, PRED, LO, UP, LOS, UPS, WU, PX, PICK,
+         OUT, _, plan, usual) = fast
+        B = self.effectiveness(steer_angle)
+        ext = self._ext
+        try:
+            code = prepare(w, self._eff_t, (yaw_moment_demand, yaw_rate_error, 0.0 if fxd is None else fxd,
+                                            0.0 if fyd is None else fyd, 0.0 if ext is None else self._inf),
+                           (0 if fxd is None else 1) + (0 if fyd is None else 2))
+        except Exception:           # anything odd (an actuator whose range is 0...): the reference
+            code = -1
+        if code < 0 or (code == 1 and ext is None):
+            # a value not finite, or the solver not set up yet (or without its compiled interface)
+            return self._step_general(state, yaw_moment_demand, steer_angle, yaw_rate_error, fxd, fyd)
+        if code == 0:
+            status = "fixed"
+            cmd = U.tolist()
+            u = cmd                                       # list(lo): plain floats
+        else:
+            M = WBT @ WB                                  # numpy's BLAS, as the general code
+            q = N2T @ vec
+            hessian(w, M)
+            ext.update_data_vec(q, LOS, UPS)
+            ext.update_data_mat(PX, None, None, None)
+            ext.solve()
+            status, x = ext.info.status, ext.solution.x
+            if x is None or finish(w, x) < 0:
+                lo = LO.tolist()
+                u = list(lo if yaw_moment_demand == 0 else [min(max(0.0, low), u) for low, u in zip(lo, UP.tolist())])
+                return self._result(state, B, u, lo, UP.tolist(), PRED.tolist(), WU.tolist(), f"fallback:{status}")
+            cmd = U.tolist()
+            # where the clip kept x s, the general code's entry is the numpy scalar x * s
+            u = [_f64(v) if k else v for v, k in zip(cmd, PICK.tolist())]
+        if usual:
+            if len(u) == 8:
+                u0, u1, u2, u3, u4, u5, u6, u7 = u
+                brake, motor = (0.0 + u0, 0.0 + u1, 0.0 + u2, 0.0 + u3), (0.0 + u4, 0.0 + u5, 0.0 + u6, 0.0 + u7)
+            else:
+                u0, u1, u2, u3 = u
+                brake, motor = (0.0 + u0, 0.0 + u1, 0.0 + u2, 0.0 + u3), _ZERO4
+        else:
+            brake, motor = [0.0] * 4, [0.0] * 4
+            for (is_brake, wheel), ui in zip(plan, u):
+                (brake if is_brake else motor)[wheel] += ui
+            brake, motor = tuple(brake), tuple(motor)
+        realised = tuple((B @ U).tolist())
+        # the state one sample on: the array in place, the new BlendState's tuples beside it
+        self._cur = None
+        advance(w)
+        new_state = _new(BlendState)
+        _setattr(new_state, "__dict__", {"output": tuple(OUT.tolist()),
+                                         "pipeline": tuple([p and p[1:] + (c,) for p, c in zip(state.pipeline, cmd)])})
+        self._cur = new_state
+        res = _new(BlendResult)
+        _setattr(res, "__dict__", {"brake_torque": brake, "motor_torque": motor, "command": tuple(u),
+                                   "lower": tuple(LO.tolist()), "upper": tuple(UP.tolist()),
+                                   "predicted": tuple(PRED.tolist()), "realised": realised,
+                                   "weights": tuple(WU.tolist()), "status": status})
+        return res, new_state
+
+    def _result(self, state, B, u, lo, up, pred, wu, status):
+        """The general code's tail of step(): the result and the state advanced by u."""
+        brake = [0.0] * 4
+        motor = [0.0] * 4
+        for m, ui in zip(self.actuators, u):
+            (brake if m.kind == "brake" else motor)[m.wheel] += ui
+        res = BlendResult(tuple(brake), tuple(motor), tuple(u), tuple(lo), tuple(up), tuple(pred),
+                          tuple((B @ np.array(u)).tolist()), tuple(wu), status)
+        return res, self.advance(state, u)
+
+    def _step_general(self, state: BlendState, yaw_moment_demand: float, steer_angle: float = 0.0,
+                      yaw_rate_error: float = 0.0, longitudinal_demand: float | None = None,
+                      lateral_demand: float | None = None) -> tuple[BlendResult, BlendState]:
         for name, v in (("yaw_moment_demand", yaw_moment_demand), ("steer_angle", steer_angle),
                         ("yaw_rate_error", yaw_rate_error)):
             if not math.isfinite(v):
@@ -829,7 +1012,22 @@ class BlendedAllocator:
     def advance(self, state: BlendState, command: Sequence[float]) -> BlendState:
         """The state one sample on after `command` (per actuator) was sent: every pipeline
         takes its command; its oldest command acts on the modelled output. Also how a caller
-        that commands without the QP (a release) keeps the model in step with the actuators."""
+        that commands without the QP (a release) keeps the model in step with the actuators.
+        Compiled for a list or tuple of plain floats (tests/test_perf_alloc5.py)."""
+        fast = self._bfast
+        if (fast is not None and (type(command) is list or type(command) is tuple) and len(command) == self.n
+                and all([type(c) is float for c in command]) and (state is self._cur or self._load(state))):
+            fast[10][:] = command
+            self._cur = None
+            fast[4](fast[5])
+            new_state = _new(BlendState)
+            _setattr(new_state, "__dict__", {"output": tuple(fast[19].tolist()), "pipeline": tuple(
+                [p and p[1:] + (c,) for p, c in zip(state.pipeline, command)])})
+            self._cur = new_state
+            return new_state
+        return self._advance_general(state, command)
+
+    def _advance_general(self, state: BlendState, command: Sequence[float]) -> BlendState:
         outs, pipes = [], []
         for lag, y, pipe, ui in zip(self._steps, state.output, state.pipeline, command):
             seq = pipe + (float(ui),)
