@@ -64,6 +64,9 @@ class AliveCounterCheck:
             self._advance(frame, st, counter, t)
             return True
         delta = (counter - prev) % COUNTER_MODULO
+        if delta == 1 and not st.good_needed:      # in sequence, valid: _advance written in
+            st.counter, st.last_t = counter, t
+            return True
         if delta == 0:
             self.counts[f"{frame}:repeated"] += 1
             return False

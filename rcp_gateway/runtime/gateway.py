@@ -60,6 +60,25 @@ _STATUS_TEMPLATE = dict.fromkeys(("algorithm", "esc_active", "steer_state", "cyc
                                   "cycle_lateness", *FAULT_NAMES), 0)
 
 
+
+
+def _status_values_of(template: dict):
+    """values(algorithm, esc_active, steer_state, cycle_counter, yaw_moment_demand, cycle_lateness,
+    fault_invalid_input, fault_overrun, fault_bus_error): the template's copy with those set and
+    every other fault bit 0 (_status_message without input faults: nearly every cycle), as one
+    dict display in the template's order (tests/test_perf_runtime5.py)."""
+    given = ("algorithm", "esc_active", "steer_state", "cycle_counter", "yaw_moment_demand", "cycle_lateness",
+             "fault_invalid_input", "fault_overrun", "fault_bus_error")
+    if not set(given) <= set(template):
+        raise ValueError(f"status template {list(template)} lacks {sorted(set(given) - set(template))}")
+    items = ", ".join(f"{k!r}: {k if k in given else repr(v)}" for k, v in template.items())
+    namespace: dict = {}
+    exec(compile(f"def values({', '.join(given)}):\n    return {{{items}}}\n", "<status values>", "exec"), namespace)
+    return namespace["values"]
+
+
+_STATUS_VALUES = _status_values_of(_STATUS_TEMPLATE)
+
 # command faults that do not set GW_Fault_InvalidInput (no fault; the bus faults: fault_bus_error)
 _NOT_INVALID_INPUT = (None, *BUS_FAULTS)
 
@@ -391,6 +410,23 @@ class Gateway:
         overrun = self._ratekeeper is not None and self._ratekeeper.overruns > self._overrun_seen
         if self._ratekeeper is not None:
             self._overrun_seen = self._ratekeeper.overruns
+        if not input_faults:
+            # no input fault (nearly every cycle): the values below, worked out in the same order,
+            # the dict built in one display (the same keys in the same order, the same values)
+            invalid = int(command.fault not in _NOT_INVALID_INPUT)
+            bus_error = int(self._bus_error or self._overflow or self.bus_health.state is not None)
+            self._bus_error = False
+            algorithm, active = int(self.controller.algorithm), int(command.active)
+            steer, counter = int(command.steer_state), self.counters.cycles % 65536
+            lo, hi = self._yaw_moment_range      # (the clamps as below)
+            x = command.yaw_moment_demand
+            x = lo if lo > x else x
+            yaw_moment = hi if hi < x else x
+            lo, hi = self._lateness_range
+            x = lo if lo > lateness else lateness
+            return self.codec.message(STATUS_FRAME, _STATUS_VALUES(algorithm, active, steer, counter, yaw_moment,
+                                                                   hi if hi < x else x, invalid, int(overrun),
+                                                                   bus_error), now)
         # every signal of the frame, in the order it always had, the fault bits 0 (a copy of
         # the template made once: cheaper than building the dict each cycle)
         values = self._status_template.copy()

@@ -109,6 +109,35 @@ class PlausibilityCheck:
         self.rejected[fault] = self.rejected.get(fault, 0) + 1
         return False
 
+    def check_frame(self, signals, values, stamp: float, now: float, min_dt: float) -> None:
+        """check(sig, values[sig], stamp, now, min_dt) for each of `signals` in their order (the
+        signals of one frame that have a rule): the same tests and arithmetic, the lookups made
+        once per frame instead of once per signal."""
+        rules, last, isfinite = self._rules, self._last, math.isfinite
+        for signal in signals:
+            value = values[signal]
+            try:
+                rule = rules[signal]
+            except KeyError:
+                rule = rules[signal] = self.limits.rule(signal)
+            if rule is None:
+                continue
+            if not ((value.__class__ is float or isinstance(value, (int, float))) and isfinite(value)):
+                last.pop(signal, None)   # NaN/inf: the controllers' screening owns it
+                continue
+            prev = last.get(signal)
+            last[signal] = (float(value), stamp)
+            if prev is None:
+                continue
+            dt = stamp - prev[1]
+            dt = dt if isfinite(dt) and dt > min_dt else min_dt
+            fault, rate, tol = rule
+            if abs(value - prev[0]) <= rate * dt + tol:
+                continue
+            self._bad_at[signal] = now
+            self._fault_of[signal] = fault
+            self.rejected[fault] = self.rejected.get(fault, 0) + 1
+
     def implausible_signals(self, now: float) -> frozenset[str]:
         """Signals whose last bad sample is younger than the recovery time."""
         if not self._bad_at:

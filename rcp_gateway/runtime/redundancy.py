@@ -188,22 +188,55 @@ def _vote4(p: RedundancyParams, vx: float, k0: str, v0: float, k1: str, v1: floa
     """_vote_general for four estimates that are not NaN, written out (the others of each
     estimate in their order, sorted as sorted() sorts them; the same arithmetic in the same
     order; the culprit's spread test as there)."""
-    voted = _median([v0, v1, v2, v3])
+    # _median([v0, v1, v2, v3]): sorted() as an insertion sort by `<` (the same stable order,
+    # ties included), the mean of the middle two
+    a, b, c, d = v0, v1, v2, v3
+    if b < a:
+        a, b = b, a
+    if c < b:
+        if c < a:
+            a, b, c = c, a, b
+        else:
+            b, c = c, b
+    if d < c:
+        if d < b:
+            b, c = (a, b) if d < a else (d, b)
+        else:
+            c = d
+    voted = 0.5 * (b + c)
     tol = p.tolerance + p.relative_tolerance * abs(voted)
     accel_extra = p.lateral_accel_tolerance / vx
-    extra = [accel_extra if k == "accel" else 0.0 for k in (k0, k1, k2, k3)]
+    e0 = accel_extra if k0 == "accel" else 0.0
+    e1 = accel_extra if k1 == "accel" else 0.0
+    e2 = accel_extra if k2 == "accel" else 0.0
+    e3 = accel_extra if k3 == "accel" else 0.0
+    # the distance of each from the median of the others (the middle of the three, sorted)
+    o0 = abs(v0 - _sorted3(v1, v2, v3)[1]) / (tol + e0)
+    o1 = abs(v1 - _sorted3(v0, v2, v3)[1]) / (tol + e1)
+    o2 = abs(v2 - _sorted3(v0, v1, v3)[1]) / (tol + e2)
+    o3 = abs(v3 - _sorted3(v0, v1, v2)[1]) / (tol + e3)
+    # (max(worst, off) in that order from 0.0: the same pick)
     worst = 0.0
+    if o0 > worst:
+        worst = o0
+    if o1 > worst:
+        worst = o1
+    if o2 > worst:
+        worst = o2
+    if o3 > worst:
+        worst = o3
+    if not worst > 1.0:         # (NaN too: then no off > 1.0 below either)
+        return voted, None, worst
+    extra = [e0, e1, e2, e3]
     culprit = None
     found = 0
-    for i, v, lmh in ((0, v0, _sorted3(v1, v2, v3)), (1, v1, _sorted3(v0, v2, v3)),
-                      (2, v2, _sorted3(v0, v1, v3)), (3, v3, _sorted3(v0, v1, v2))):
-        lo, mid, hi = lmh
-        off = abs(v - mid) / (tol + extra[i])
-        if off > worst:
-            worst = off
-        if off > 1.0 and hi - lo <= tol + max(extra[:i] + extra[i + 1:]):
-            found += 1
-            culprit = (k0, k1, k2, k3)[i]
+    for i, off, others in ((0, o0, (v1, v2, v3)), (1, o1, (v0, v2, v3)),
+                           (2, o2, (v0, v1, v3)), (3, o3, (v0, v1, v2))):
+        if off > 1.0:
+            lo, _, hi = _sorted3(*others)
+            if hi - lo <= tol + max(extra[:i] + extra[i + 1:]):
+                found += 1
+                culprit = (k0, k1, k2, k3)[i]
     return voted, (culprit if found == 1 else None), worst
 
 
@@ -261,7 +294,11 @@ class RedundancyCheck:
         self._suspect: str | None = None
         self._suspect_time = 0.0
         self.latched: dict[str, float] = {}     # fault -> time named
-        self._held: dict[str, list] = {}        # estimate -> [sensor value, since, raw then, others' [index, min, max]]
+        self._held: dict[str, list] = {}        # estimate -> [sensor value, since, start in _raws, others' [index, min, max]]
+        # the raw estimates of every cycle since the oldest hold whose others' ranges are not
+        # built yet (_stuck: built once the hold is stuck_time old), _raws[0] is cycle _raws_base
+        self._raws: list[tuple] = []
+        self._raws_base = 0
         self.judged_cycles = 0
         self.worst_healthy = 0.0                # largest vote distance / tolerance without a culprit
         self.cycles = 0
@@ -287,12 +324,29 @@ class RedundancyCheck:
         vx, raw = _estimates(p, swa, yaw_rate, ay, wheel_speed, wheel_pressure_bar)
         a = dt / (p.filter_time + dt)
         f = self._f
-        for k, x in zip(ESTIMATES, raw):
-            if x != x:
-                f.pop(k, None)                  # out: it restarts from its next sample
-            else:
-                prev = f.get(k)
-                f[k] = x if prev is None else prev + a * (x - prev)
+        # each estimate's low-pass, in ESTIMATES order (written out: the same dict operations in
+        # the same order, so the same key order for the vote)
+        x0, x1, x2, x3 = raw
+        if x0 != x0:
+            f.pop("gyro", None)                 # out: it restarts from its next sample
+        else:
+            prev = f.get("gyro")
+            f["gyro"] = x0 if prev is None else prev + a * (x0 - prev)
+        if x1 != x1:
+            f.pop("accel", None)
+        else:
+            prev = f.get("accel")
+            f["accel"] = x1 if prev is None else prev + a * (x1 - prev)
+        if x2 != x2:
+            f.pop("steering", None)
+        else:
+            prev = f.get("steering")
+            f["steering"] = x2 if prev is None else prev + a * (x2 - prev)
+        if x3 != x3:
+            f.pop("wheels", None)
+        else:
+            prev = f.get("wheels")
+            f["wheels"] = x3 if prev is None else prev + a * (x3 - prev)
         # quasi-steady: the rates of the (filtered) steering angle and voted yaw rate
         swa_rate = yaw_accel = math.inf
         if swa == swa:
@@ -302,7 +356,18 @@ class RedundancyCheck:
         else:
             self._swa = None
         stuck = self._stuck(now, swa, yaw_rate, ay, wheel_speed, raw)
-        voted, culprit, worst = vote(p, self._f, vx) if vx >= p.min_speed else (math.nan, None, 0.0)
+        if vx >= p.min_speed:
+            # vote(p, f, vx), its four-estimates case written in
+            if len(f) == 4:
+                (k0, v0), (k1, v1), (k2, v2), (k3, v3) = f.items()
+                if v0 == v0 and v1 == v1 and v2 == v2 and v3 == v3:
+                    voted, culprit, worst = _vote4(p, vx, k0, v0, k1, v1, k2, v2, k3, v3)
+                else:
+                    voted, culprit, worst = _vote_general(p, f, vx)
+            else:
+                voted, culprit, worst = _vote_general(p, f, vx)
+        else:
+            voted, culprit, worst = math.nan, None, 0.0
         # the yaw acceleration from the voted yaw rate low-passed once more: the median
         # switches between estimates of different noise, a step each time
         if voted == voted:
@@ -351,38 +416,62 @@ class RedundancyCheck:
         """The estimate whose sensor value has not changed by one bit for stuck_time while the
         median of the other estimates moved by stuck_motion (None: none). A stuck sensor that the
         ESC acts on takes the car out of the steady state the vote needs (e.g. a yaw rate stuck
-        at 0 in a turn: the ESC brakes for the understeer it sees): this catches it anyway."""
+        at 0 in a turn: the ESC brakes for the understeer it sees): this catches it anyway.
+
+        The others' excursions since a hold started ([index in raw, lowest, highest] from the
+        raws of its cycles, in order) are only asked once the hold is stuck_time old (now only
+        grows: the test below stays true once true), so they are built then, from the raws
+        kept since, and updated each cycle after: the same comparisons on the same numbers in
+        the same order as updating them from the hold's first cycle (most holds end within two
+        cycles: a live sensor changes every sample)."""
         p = self.p
         wheels = (wheel_speed[2], wheel_speed[3]) if wheel_speed is not None else None
         held_of = self._held
+        raws = self._raws
+        raws.append(raw)
+        base = self._raws_base
+        idx = base + len(raws) - 1               # this cycle's index
+        limit = p.stuck_time - 1e-9
         found = None
         for i, value in enumerate((yaw_rate, ay, swa, wheels)):     # ESTIMATES order, as raw
             k = ESTIMATES[i]
             held = held_of.get(k)
             if value is None or value != value or (value.__class__ is tuple and value[0] != value[0]):
-                held_of.pop(k, None)
+                if held is not None:
+                    del held_of[k]
                 continue
             if held is None or held[0] != value:
-                # changed: a new hold starts; the others' excursions from here, as
-                # [index in raw, lowest, highest] (lists: updated in place every cycle), built
-                # from this cycle's raw when the value is first held again (most holds end at
-                # once: a live sensor changes every sample)
-                held_of[k] = [value, now, raw, None]
+                held_of[k] = [value, now, idx, None]       # changed: a new hold starts
                 continue
             ranges = held[3]
             if ranges is None:
-                ranges = held[3] = [[j, x, x] for j, x in enumerate(held[2]) if j != i and x == x]
+                if not now - held[1] >= limit:
+                    continue                  # (not asked yet: nothing to build)
+                start = held[2] - base
+                ranges = held[3] = [[j, x, x] for j, x in enumerate(raws[start]) if j != i and x == x]
+                later = raws[start + 1:]
+            else:
+                later = (raw,)
             for r in ranges:
-                x = raw[r[0]]
-                if x == x:
-                    # (min(lo, x) and max(hi, x) as comparisons: the same pick, ties included)
-                    if x < r[1]:
-                        r[1] = x
-                    if x > r[2]:
-                        r[2] = x
-            if now - held[1] >= p.stuck_time - 1e-9 and len(ranges) >= 2:
+                j = r[0]
+                lo, hi = r[1], r[2]
+                for row in later:
+                    x = row[j]
+                    if x == x:
+                        # (min(lo, x) and max(hi, x) as comparisons: the same pick, ties included)
+                        if x < lo:
+                            lo = x
+                        if x > hi:
+                            hi = x
+                r[1], r[2] = lo, hi
+            if len(ranges) >= 2:
                 if _median([hi - lo for _, lo, hi in ranges]) >= p.stuck_motion:
                     found = found or k
+        if len(raws) >= 32:      # bounded (and freed a few at a time): only holds whose ranges are not built need them
+            keep = min((h[2] for h in held_of.values() if h[3] is None), default=idx + 1)
+            if keep > base:
+                del raws[:keep - base]
+                self._raws_base = keep
         return found
 
     def faults(self) -> frozenset[str]:

@@ -76,6 +76,7 @@ class SensorSnapshot:
         self.e2e = AliveCounterCheck({f: self.timeouts[f] for f in self._counter_of},
                                      recovery_frames=max(1, math.ceil(timeout_factor)))
         self._plan = self._input_plan()
+        self._fill = _fill_of(self._plan)
         self.redundancy = RedundancyCheck(redundancy) if redundancy is not None else None
         self._timeout_list = tuple(self.timeouts.items())
         # frame -> (its alive counter signal or None, its cycle time, {its signals in the order
@@ -127,9 +128,7 @@ class SensorSnapshot:
             if checked:
                 # the sample's own time if it has one (spacing as sampled), else the arrival
                 stamp = frame.timestamp if frame.timestamp else t
-                check = self.plausibility.check
-                for sig in checked:
-                    check(sig, values[sig], stamp, t, cycle)
+                self.plausibility.check_frame(checked, values, stamp, t, cycle)
 
     def integrity_error(self, frame_name: str, t: float) -> None:
         """A frame of this name failed its CRC (the codec rejected it): E2E hysteresis."""
@@ -151,22 +150,28 @@ class SensorSnapshot:
             if not (now - received_at[f] if f in received_at else inf) <= timeout:
                 stale += (f,)
         invalid = self.e2e.invalid_frames()
-        hidden = {sig for f in (*stale, *invalid) for sig in self._signals_of[f]} if stale or invalid else set()
+        hidden = {sig for f in (*stale, *invalid) for sig in self._signals_of[f]} if stale or invalid else None
         implausible = _NONE
-        if self.plausibility is not None:
-            hidden |= self.plausibility.implausible_signals(now)
-            implausible = self.plausibility.faults(now)
+        plausibility = self.plausibility
+        if plausibility is not None:
+            bad = plausibility.implausible_signals(now)
+            if bad:
+                hidden = set(bad) if hidden is None else hidden | bad
+            implausible = plausibility.faults(now)
         get, nan = self.values.get, math.nan
-        kw = self._template.copy()         # the fields in EscInputs' order, filled below
-        for name, what in self._plan:
-            if what is None:
-                kw[name] = None          # this bus has no such sensor
-            elif what.__class__ is str:
-                kw[name] = nan if what in hidden else get(what, nan)
-            elif hidden:
-                kw[name] = tuple(nan if sig in hidden else get(sig, nan) for sig in what)
-            else:
-                kw[name] = (get(what[0], nan), get(what[1], nan), get(what[2], nan), get(what[3], nan))
+        if not hidden:
+            # nothing hidden (nearly every cycle): the plan below as one dict display, built once
+            # from the plan (_fill_of): the same keys in the same order, the same values
+            kw = self._fill(get, nan)
+        else:
+            kw = self._template.copy()         # the fields in EscInputs' order, filled below
+            for name, what in self._plan:
+                if what is None:
+                    kw[name] = None          # this bus has no such sensor
+                elif what.__class__ is str:
+                    kw[name] = nan if what in hidden else get(what, nan)
+                else:
+                    kw[name] = tuple(nan if sig in hidden else get(sig, nan) for sig in what)
         if stale or implausible:
             kw["faults"] = frozenset(INPUT_FRAMES[f] for f in stale) | implausible
         else:
@@ -195,6 +200,30 @@ _ESC_INPUT_FIELDS = tuple(f.name for f in fields(EscInputs))
 # fields in the same order; tests/test_runtime_snapshot_inputs.py). Only while the class has
 # no __post_init__ and no __slots__ (nothing else its __init__ would do); otherwise __init__.
 _PLAIN_INIT = dict_fill_is_init(EscInputs, _ESC_INPUT_FIELDS)
+
+
+def _fill_of(plan: tuple):
+    """fill(get, nan): the dict of every EscInputs field in the class's order that inputs() fills
+    from the plan when no signal is hidden ('faults' None, set after): None for an absent sensor,
+    get(signal, nan) for a scalar, the 4-tuple of get(signal, nan) for a per-wheel field. Made
+    once per plan as one dict display (tests/test_perf_runtime5.py: the same dict as the loop)."""
+    what_of = dict(plan)
+    # (as the template's copy filled in the plan's order: its keys first, then any other)
+    names = [*_ESC_INPUT_FIELDS, *(n for n in what_of if n not in _ESC_INPUT_FIELDS)]
+    items = []
+    for name in names:
+        what = what_of.get(name)
+        if what is None:
+            value = "None"
+        elif what.__class__ is str:
+            value = f"get({what!r}, nan)"
+        else:
+            value = "(" + ", ".join(f"get({sig!r}, nan)" for sig in what) + ("," if len(what) == 1 else "") + ")"
+        items.append(f"{name!r}: {value}")
+    namespace: dict = {}
+    exec(compile("def fill(get, nan):\n    return {" + ", ".join(items) + "}\n", "<snapshot fill>", "exec"),
+         namespace)
+    return namespace["fill"]
 
 
 def _esc_inputs(kw: dict) -> EscInputs:
