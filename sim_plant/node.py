@@ -33,7 +33,7 @@ from rcp_gateway.wire.inprocess import InProcessBus
 from sim_plant.command_source import CONDITION, CommandSourceMonitor
 from sim_plant.hydraulics import MODE_PASSIVE
 from sim_plant.plant import Plant
-from sim_plant.sensors import SensorFaults
+from sim_plant.sensors import MEASUREMENT_NAMES, SensorFaults
 
 
 
@@ -93,18 +93,25 @@ class PlantNode:
         self._cycle = {f: codec.cycle_time(f) for f in frames}
         # per frame: (signal, is its alive counter), so a send only looks values up
         self._plan = {f: tuple((sig, sig.endswith("_counter")) for sig in self._signals[f]) for f in frames}
-        # The schedule, per frame: [due, k, name, cycle, plan, fast, encode]: its absolute schedule
-        # start + k * cycle and that time for the k now; fast: the codec may encode it from
-        # the measurements and the alive count (Codec.message_from: the alive counter this node
-        # fills in is the one the codec knows as the frame's); encode: then message_from's
-        # function (Codec.message_from_function; None: message_from would say None)
+        # The schedule, per frame: [due, k, name, cycle, plan, fast, encode, encode_at]: its absolute
+        # schedule start + k * cycle and that time for the k now; fast: the codec may encode it
+        # from the measurements and the alive count (Codec.message_from: the alive counter this
+        # node fills in is the one the codec knows as the frame's); encode: then message_from's
+        # function (Codec.message_from_function; None: message_from would say None); encode_at:
+        # the same from Plant.measurement_values() (Codec.message_at_function; None: encode)
+        # the frames whose every signal (but the alive counter) is a measurement may be encoded
+        # from the plant's list of them (Codec.message_at_function), where measurements() is
+        # the plain dict of that list: no dict per send
+        positions = ({n: i for i, n in enumerate(MEASUREMENT_NAMES)}
+                     if type(plant).measurements is Plant.measurements else None)
         self._entries = {}
         for f in frames:
             counters = tuple(sig for sig, counter in self._plan[f] if counter)
             known = codec.counter_signal(f)
             fast = counters == ((known,) if known is not None else ())
             self._entries[f] = [start + 0 * self._cycle[f], 0, f, self._cycle[f], self._plan[f], fast,
-                                codec.message_from_function(f) if fast else None]
+                                codec.message_from_function(f) if fast else None,
+                                codec.message_at_function(f, positions) if fast and positions else None]
         self.frames = frames
         self._start = start
         self._next_due = start                           # earliest start + k * cycle of any frame
@@ -258,11 +265,23 @@ class PlantNode:
         if src.episodes:
             self.counters.command_source_episodes = [e.to_dict() for e in src.episodes]
 
+    def _measurements(self, t: float) -> dict:
+        """The values the frames of tick t are encoded from: the plant's measurements, the
+        machines' torques, the sensor faults (once per tick: SensorFaults counts its samples)."""
+        measurements = self.plant.measurements()
+        if self._motor_id is not None:    # the machines' own torque estimate: the true torque
+            measurements.update(zip(self._motor_torques, self.plant.motor_torque))
+        if self.sensor_faults is not None:
+            measurements = self.sensor_faults.apply(t, measurements)
+        return measurements
+
     def _send_due(self, t: float) -> None:
         limit = t + 1e-9
         if self._next_due > limit:
             return          # (most ticks: every frame's due time is the one below, unchanged)
-        measurements = None
+        measurements = None           # self._measurements(t), when a frame needs the dict
+        held = None                   # plant.measurement_values(), for encode_at
+        plain = self.sensor_faults is None     # (faults: every frame from the faulted dict)
         start, codec, send, counters, alive_of = self._start, self.codec, self.bus.send, self.counters, self._alive
         encoded = codec.stats.encoded
         next_due = math.inf           # min(entry[0] for entry in self._schedule) once they are moved on
@@ -272,7 +291,7 @@ class PlantNode:
                 if due < next_due:
                     next_due = due
                 continue
-            _, k, name, cycle, plan, fast, encode = entry
+            _, k, name, cycle, plan, fast, encode, encode_at = entry
             # a frame is sent once per tick even if ticks are coarser than its cycle
             while start + k * cycle <= limit:
                 k += 1
@@ -280,15 +299,18 @@ class PlantNode:
             entry[1] = k
             if due < next_due:
                 next_due = due
-            if measurements is None:
-                measurements = self.plant.measurements()
-                if self._motor_id is not None:    # the machines' own torque estimate: the true torque
-                    measurements.update(zip(self._motor_torques, self.plant.motor_torque))
-                if self.sensor_faults is not None:
-                    measurements = self.sensor_faults.apply(t, measurements)
             alive = alive_of[name] % 16
-            msg = encode(measurements, alive, t) if encode is not None else None   # Codec.message_from
+            if encode_at is not None and plain:
+                if held is None:
+                    held = self.plant.measurement_values()
+                msg = encode_at(held, alive, t)              # Codec.message_from of the dict of held
+            else:
+                if measurements is None:
+                    measurements = self._measurements(t)
+                msg = encode(measurements, alive, t) if encode is not None else None   # Codec.message_from
             if msg is None:       # (the general path: it also says what it refuses)
+                if measurements is None:
+                    measurements = self._measurements(t)
                 values = {sig: alive if counter else measurements[sig] for sig, counter in plan}
                 alive_of[name] += 1
                 try:

@@ -201,6 +201,10 @@ class Plant:
         """Latest sensor outputs (SI; pressures in bar), keys as sensors.MEASUREMENT_NAMES."""
         return dict(zip(MEASUREMENT_NAMES, self._s.held.tolist()))
 
+    def measurement_values(self) -> list:
+        """measurements()' values as a list, in sensors.MEASUREMENT_NAMES order (no dict)."""
+        return self._s.held.tolist()
+
     def truth(self) -> dict:
         """True state at self.t, keys as kernel.TRUTH_NAMES."""
         return dict(zip(TRUTH_NAMES, self._truth.tolist()))

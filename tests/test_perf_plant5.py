@@ -208,6 +208,7 @@ def _run(monkeypatch=None, plain=False, **kw):
     if plain:          # the codec offers the node no fused function: decode() and message() as before
         monkeypatch.setattr(Codec, "frame_function", lambda self, frame_id: None)
         monkeypatch.setattr(Codec, "message_from_function", lambda self, name: None)
+        monkeypatch.setattr(Codec, "message_at_function", lambda self, name, positions: None)
     frames = []
     r = simulate(bus_listeners=(lambda m: frames.append((m.arbitration_id, bytes(m.data), repr(m.timestamp))),), **kw)
     return r, frames
@@ -224,7 +225,9 @@ _ROGUE = CODEC.command_message((60.0, 0.0, 0.0, 0.0), int(ControlMode.PRESSURE_C
          faults=("corrupt:0x3A0:bits=1@2.0-2.3", "corrupt:0x3B0:bits=1@2.5-2.7")),
     dict(maneuver="sine-with-dwell", algorithm="yaw-rate", vehicle="suv-in-wheel-motors",
          maneuver_params={"amplitude_deg": 200.0}),
-], ids=["lf270", "rogue-sender", "damaged-commands", "motors"])
+    dict(maneuver="sine-with-dwell", algorithm="combined", seed=3, maneuver_params={"amplitude_deg": 200.0},
+         sensor_faults=("offset:yaw_rate:5deg/s@1.0-2.0", "stuck:steering_wheel_angle@1.5-2.5")),
+], ids=["lf270", "rogue-sender", "damaged-commands", "motors", "sensor-faults"])
 def test_node_fast_paths_give_the_run_of_the_general_ones(monkeypatch, kw):
     fast, f1 = _run(**kw)
     with monkeypatch.context() as m:
@@ -236,3 +239,86 @@ def test_node_fast_paths_give_the_run_of_the_general_ones(monkeypatch, kw):
         assert node["command_source_episodes"] and node["commands_ignored"] > 0
     if "faults" in kw and "corrupt" in kw["faults"][0]:
         assert node["commands_rejected"] > 0
+    if "sensor_faults" in kw:
+        assert fast.counters["sensor_faults"] == plain.counters["sensor_faults"] and fast.counters["sensor_faults"]
+
+
+# -- the sensor frames from the plant's list of measurements ---------------------------------
+def _junk(rng):
+    return rng.choice((float("nan"), float("inf"), -float("inf"), None, "x", 1e300, -1e300, True, 3, -0.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_message_at_function_equals_message_from_of_the_dict(seed):
+    rng = random.Random(seed)
+    names = [m.name for m in CODEC.db.messages]
+    fast, plain = Codec(), Codec()
+    made = 0
+    for _ in range(1500):
+        name = rng.choice(names)
+        spec = CODEC._by_name[name]
+        signals = [s for s in spec.signals if s.name != spec.counter]
+        # the signals at random places of a longer list, the rest of it other numbers
+        slots = rng.sample(range(len(signals) + 5), len(signals))
+        positions = {s.name: i for s, i in zip(signals, slots)}
+        source = [rng.uniform(-1e4, 1e4) for _ in range(len(signals) + 5)]
+        for s, i in zip(signals, slots):
+            v = rng.uniform(s.minimum, s.maximum) * rng.choice((1.0, 1.0, 1.0, 2.5, -1.5))
+            source[i] = int(round(v)) if s.to_si is None else v * s.to_si
+        if rng.random() < 0.1:
+            source[rng.choice(slots)] = _junk(rng)
+        at = fast.message_at_function(name, positions)
+        assert at is not None
+        assert fast.message_at_function(name, dict(positions)) is at       # generated once
+        mapping = {s.name: source[i] for s, i in zip(signals, slots)}
+        count = rng.randrange(16) if rng.random() < 0.9 else _junk(rng)
+        got = at(source, count, 0.125)
+        if got is not None:
+            fast.stats.encoded[name] += 1
+        want = plain.message_from(name, mapping, count, 0.125)
+        assert (got is None) == (want is None)
+        if got is not None:
+            made += 1
+            assert (type(got), got.arbitration_id, bytes(got.data), got.timestamp, got.dlc, got.is_extended_id) == \
+                (type(want), want.arbitration_id, bytes(want.data), want.timestamp, want.dlc, want.is_extended_id)
+        short = source[:max(slots)]                    # a list too short: None, as a missing key
+        assert at(short, 0, 0.0) is None
+    assert fast.stats == plain.stats and made > 300
+
+
+def test_message_at_function_without_every_position_is_none():
+    spec = CODEC._by_name["HUB_LateralForce"]
+    positions = {s.name: i for i, s in enumerate(spec.signals) if s.name != spec.counter}
+    assert CODEC.message_at_function("HUB_LateralForce", positions) is not None
+    positions.pop(next(iter(positions)))
+    assert CODEC.message_at_function("HUB_LateralForce", positions) is None
+    with pytest.raises(KeyError):
+        CODEC.message_at_function("NoSuchFrame", positions)
+
+
+class _OwnMeasurements(Plant):
+    def measurements(self):
+        m = super().measurements()
+        m["yaw_rate"] = 0.125
+        return m
+
+
+def test_node_encodes_from_the_list_only_where_measurements_is_the_plants_own():
+    plant = Plant(load_vehicle("suv-thesis"), make_maneuver("sine-with-dwell", amplitude_deg=100.0))
+    own = _OwnMeasurements(load_vehicle("suv-thesis"), make_maneuver("sine-with-dwell", amplitude_deg=100.0))
+    buses = [InProcessBus("perf-plant5-own"), InProcessBus("perf-plant5-own"), InProcessBus("perf-plant5-own")]
+    try:
+        a, b = N.PlantNode(buses[0], Codec(), plant), N.PlantNode(buses[1], Codec(), own)
+        assert all(e[7] is not None for e in a._schedule if e[5])
+        assert all(e[7] is None for e in b._schedule)
+        for node in (a, b):
+            node.tick(0.01)
+        got = {}
+        while (m := buses[2].recv()) is not None:
+            got.setdefault(m.arbitration_id, []).append(m)
+        imu = CODEC.frame_id("IMU_YawRateAccel")
+        values = [CODEC.decode(m).values["yaw_rate"] for m in got[imu]]
+        assert len(values) == 2 and values[1] != values[0] and abs(values[1] - 0.125) < 1e-3
+    finally:
+        for bus in buses:
+            bus.shutdown()

@@ -270,6 +270,7 @@ def _used_bits(message: cantools.database.can.Message) -> int:
 
 
 _COMPILED: dict[tuple, tuple] = {}     # (path, mtime, size) -> Codec._compile(path)
+_MESSAGE_AT: dict[tuple, tuple] = {}   # (id(spec), positions) -> (spec, Codec.message_at_function's function)
 
 
 class Codec:
@@ -537,6 +538,35 @@ class Codec:
         for every Message it returns (a node that sends a frame hundreds of times a second,
         without message_from's look-ups per frame)."""
         return self._spec_by_name(name).fast_message_from
+
+    def message_at_function(self, name: str, positions: Mapping[str, int]):
+        """message_from_function(name) for a source that is a sequence (a node's measurements
+        as an array's list, no dict per send): fn(source, count, timestamp) returns
+        message_from(name, {s: source[positions[s]] for every signal s but the alive counter},
+        count, timestamp), the same lines with the same operations, and does NOT count it
+        (the caller adds 1 to stats.encoded[name] per Message). None: no such function (no
+        compiled layout, or a signal without a position): keep message_from. Generated once
+        per frame and positions (kept with the compiled DBC)."""
+        spec = self._spec_by_name(name)
+        if spec.layout is None or spec.fast_message_from is None:
+            return None
+        try:
+            wanted = tuple((s.name, int(positions[s.name])) for s in spec.signals if s.name != spec.counter)
+        except KeyError:
+            return None
+        key = (id(spec), wanted)
+        got = _MESSAGE_AT.get(key)
+        if got is None:
+            if spec.crc_byte is None:
+                signals, zero, crc = spec.signals, None, None
+            else:
+                signals = (*spec.signals, _SignalSpec(spec.crc_signal, _CRC_KEY, None, 0.0, 255.0, 0.0, 255.0))
+                zero, crc = spec.crc_signal, _crc_tables(spec.frame_id, spec.length, spec.crc_byte)
+            fn = spec.layout.compile_message_at(signals, frame_id=spec.frame_id, zero=zero, crc=crc,
+                                                make_message=_data_frame, counter=spec.counter,
+                                                positions=dict(wanted))
+            got = _MESSAGE_AT[key] = (spec, fn)     # (the spec kept: its id stays its own)
+        return got[1]
 
     def frame_function(self, frame_id: int):
         """The fused decode behind decode() for the data frames of one ID, or None (no compiled

@@ -136,7 +136,6 @@ class MessageLayout:
         consts: dict[str, object] = {}
         c = _constants(consts)
         n = self.length
-        all_little = all(f.little for f in self._fields)
         lines, items = self._decode_lines(signals, zero, c, lean=True)
         dec = ["def frame(data, timestamp):", f"    if len(data) != {n}:", "        return None"]
         if crc is not None:
@@ -152,18 +151,7 @@ class MessageLayout:
         dec += lines + [f"    f = {c(new)}({c(cls)})", "    d = f.__dict__", f"    d['name'] = {name!r}",
                         f"    d['frame_id'] = {frame_id}", "    d['values'] = {" + ", ".join(items) + "}",
                         "    d['timestamp'] = timestamp", "    return f"]
-        tail = []
-        if crc is None:
-            tail.append(f"    data = {self._payload()}")
-        elif all_little:
-            shifted = [f"(le >> {8 * i}) & 255" if i else "le & 255" for i, _ in tables]
-            terms = " ^ ".join([c(k)] + [f"{c(t)}[{x}]" for (_, t), x in zip(tables, shifted)])
-            tail += [f"    data = (le | ({terms}) << {8 * crc_byte}).to_bytes({n}, 'little')"]
-        else:
-            terms = " ^ ".join([c(k)] + [f"{c(t)}[data[{i}]]" for i, t in tables])
-            tail += [f"    data = {self._payload()}",
-                     f"    data = data[:{crc_byte}] + bytes(({terms},)) + data[{crc_byte + 1}:]"]
-        tail.append(f"    return {c(make_message)}({frame_id}, data, timestamp)")
+        tail = self._message_tail(c, crc, make_message, frame_id)
         asked = len(signals) - (zero in self.names)
         catch = ["    except (KeyError, TypeError, ValueError, OverflowError):", "        return None"]
         msg = ["def message(values, timestamp):", f"    if len(values) != {asked}:", "        return None",
@@ -177,6 +165,53 @@ class MessageLayout:
                *catch, *tail]
         namespace = _exec(consts, dec + [""] + msg + [""] + frm, self.message.name)
         return namespace["frame"], namespace["message"], namespace["message_from"]
+
+    def compile_message_at(self, signals, *, frame_id: int, zero: str | None, crc: tuple | None, make_message,
+                           counter: str | None, positions) -> object:
+        """compile_frames' message_from with the values in a sequence instead of a mapping:
+        message_at(source, count, timestamp) is message_from(m, count, timestamp) where
+        m[s] is source[positions[s]] for every signal s but `counter` (a node whose
+        measurements are an array's list: no dict to build). The same lines with `source[i]`
+        for `source[name]`: the same operations in the same order. None where message_from
+        says None, also for a source too short (IndexError). KeyError: a signal without a
+        position (then there is no such function: the caller keeps message_from)."""
+        consts: dict[str, object] = {}
+        c = _constants(consts)
+        names = [s.name for f, s in zip(self._fields, signals) if f.name != zero]
+        if counter is not None and counter not in names:
+            raise ValueError(f"{self.message.name}: no signal {counter!r}")
+        missing = [n for n in names if n != counter and n not in positions]
+        if missing:
+            raise KeyError(f"{self.message.name}: no position for {missing}")
+        index = {n: int(positions[n]) for n in names if n != counter}
+        if any(i < 0 for i in index.values()):
+            raise ValueError(f"{self.message.name}: negative positions {index}")
+        lines = ["def message_at(source, count, timestamp):", "    le = be = 0", "    try:",
+                 *self._encode_lines(signals, zero, c, lambda s: "count" if s == counter else f"source[{index[s]}]",
+                                     lean=True),
+                 "    except (KeyError, TypeError, ValueError, OverflowError, IndexError):", "        return None",
+                 *self._message_tail(c, crc, make_message, frame_id)]
+        return _exec(consts, lines, self.message.name)["message_at"]
+
+    def _message_tail(self, c, crc: tuple | None, make_message, frame_id: int) -> list:
+        """compile_frames' lines after the encode: the payload of le and be, its E2E CRC, the
+        can.Message (make_message(frame_id, payload, timestamp))."""
+        n = self.length
+        tail = []
+        if crc is None:
+            tail.append(f"    data = {self._payload()}")
+        elif all(f.little for f in self._fields):
+            crc_byte, k, tables = crc
+            shifted = [f"(le >> {8 * i}) & 255" if i else "le & 255" for i, _ in tables]
+            terms = " ^ ".join([c(k)] + [f"{c(t)}[{x}]" for (_, t), x in zip(tables, shifted)])
+            tail += [f"    data = (le | ({terms}) << {8 * crc_byte}).to_bytes({n}, 'little')"]
+        else:
+            crc_byte, k, tables = crc
+            terms = " ^ ".join([c(k)] + [f"{c(t)}[data[{i}]]" for i, t in tables])
+            tail += [f"    data = {self._payload()}",
+                     f"    data = data[:{crc_byte}] + bytes(({terms},)) + data[{crc_byte + 1}:]"]
+        tail.append(f"    return {c(make_message)}({frame_id}, data, timestamp)")
+        return tail
 
     def _decode_lines(self, signals, zero, c, lean: bool = False) -> tuple[list, list]:
         """compile_si's decode: the lines that set v0, v1, ... from `data` (returning None for
