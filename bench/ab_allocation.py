@@ -15,16 +15,16 @@ two is the same (repr of every field, so the types too).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import sys
 import time
 
+from ab_common import add_tree_args, load_average, load_file_module
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("old")
-    ap.add_argument("new", nargs="?", default=os.getcwd())
+    add_tree_args(ap)
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--block", type=int, default=500)
     ap.add_argument("--rounds", type=int, default=3)
@@ -38,16 +38,12 @@ def main() -> None:
     import bench_allocation as ba
     from rcp_gateway.algorithms import allocation as new_mod
     from rcp_gateway.algorithms import ControllerVehicleParams
-    spec = importlib.util.spec_from_file_location(
-        "rcp_gateway.algorithms._ab_old_allocation", os.path.join(os.path.abspath(a.old), "rcp_gateway/algorithms/allocation.py"))
-    old_mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = old_mod            # dataclasses look their module up
-    spec.loader.exec_module(old_mod)
+    old_mod = load_file_module(a.old, "rcp_gateway/algorithms/allocation.py", "rcp_gateway.algorithms._ab_old_allocation")
     mods = {"old": old_mod, "new": new_mod}
     veh = ControllerVehicleParams.from_toml()
     motors = ControllerVehicleParams.from_toml(os.path.join(new, "sim_plant/vehicles/suv_in_wheel_motors.toml"))
     seq = list(ba.demand_sequence(a.calls))
-    print(f"load average at start: {' '.join(open('/proc/loadavg').read().split()[:3])}")
+    print(f"load average at start: {load_average()}")
     for rnd in range(a.rounds):
         st = {}
         for tag, m in mods.items():
@@ -87,7 +83,7 @@ def main() -> None:
               f"blended step() {o['bwall']:6.1f} -> {n['bwall']:6.1f} us ({n['bwall'] / o['bwall']:.3f}), "
               f"CPU {o['bcpu']:6.1f} -> {n['bcpu']:6.1f} us ({n['bcpu'] / o['bcpu']:.3f}), results {'IDENTICAL' if bsame else 'DIFFERENT'}",
               flush=True)
-    print(f"load average at end: {' '.join(open('/proc/loadavg').read().split()[:3])}")
+    print(f"load average at end: {load_average()}")
 
 
 if __name__ == "__main__":

@@ -14,16 +14,12 @@ machine.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 
-RUN = r'''
-import hashlib, json, sys, time
-sys.path.insert(0, sys.argv[1])
-import rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+from ab_common import add_tree_args, load_average, run_pairs, trees_of, worker_prelude
+
+RUN = worker_prelude() + r'''
+import hashlib, json, time
 from rcp_gateway.lockstep.simulate import simulate
 from rcp_gateway.wire.codec import Codec
 rounds = int(sys.argv[2])
@@ -54,30 +50,23 @@ print(json.dumps({"decode_us": 1e6 * min(dec), "message_us": 1e6 * min(enc), "fr
 '''
 
 
-def run(tree: str, rounds: int) -> dict:
-    p = subprocess.run([sys.executable, "-c", RUN, tree, str(rounds)], capture_output=True, text=True)
-    if p.returncode:
-        sys.exit(f"{tree} failed:\n{p.stderr[-3000:]}")
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("old")
-    ap.add_argument("new", nargs="?", default=os.getcwd())
+    add_tree_args(ap)
     ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
-    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"load average before: {load_average()}")
     print("pair | decode us/frame old -> new (ratio) | message us/frame old -> new (ratio) | digests")
-    for i in range(args.pairs):
-        a, b = run(old, args.rounds), run(new, args.rounds)
+
+    def pair_done(i, got):
+        a, b = got["old"], got["new"]
         same = "same" if a["digest"] == b["digest"] else "DIFFERENT"
         print(f"{i + 1} | {a['decode_us']:.2f} -> {b['decode_us']:.2f} ({b['decode_us'] / a['decode_us']:.3f}) | "
               f"{a['message_us']:.2f} -> {b['message_us']:.2f} ({b['message_us'] / a['message_us']:.3f}) | {same} "
-              f"({a['frames']} frames)")
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+              f"({a['frames']} frames)", flush=True)
+    run_pairs(RUN, trees_of(args), args.pairs, argv=[args.rounds], pair_done=pair_done)
+    print(f"load average after: {load_average()}")
     return 0
 
 

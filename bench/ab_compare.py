@@ -14,20 +14,18 @@ as "compare JSON: IDENTICAL", else DIFFERENT and the exit status 1)."""
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 
-RUN = r'''
-import hashlib, json, sys, time
+from ab_common import add_tree_args, load_average, load1, run_pairs, trees_of, worker_prelude
+
+RUN = worker_prelude() + r'''
+import hashlib, json, time
 tree, path, one, reps = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-sys.path.insert(0, tree)
 import can, cantools
-import rcp_gateway
-assert rcp_gateway.__file__.startswith(tree), rcp_gateway.__file__
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
 from rcp_gateway.lockstep.compare import compare_log
 from rcp_gateway.logs.reader import read_log
@@ -70,33 +68,27 @@ print(json.dumps(out))
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("old")
-    ap.add_argument("new", nargs="?", default=os.getcwd())
+    add_tree_args(ap)
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--reps", type=int, default=3, help="each figure the best of this many (default: %(default)s)")
     args = ap.parse_args()
-    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
+    trees = trees_of(args)
     with tempfile.TemporaryDirectory() as tmp:
         path, one = os.path.join(tmp, "long.log"), os.path.join(tmp, "one.log")
         make = ("import sys; sys.path[:0] = [sys.argv[1], sys.argv[1] + '/bench']\n"
                 "import bench_compare\nmsgs, _ = bench_compare.record_swd()\n"
                 "bench_compare.write_tiled(sys.argv[2], msgs, float(sys.argv[4]))\n"
                 "bench_compare.write_tiled(sys.argv[3], msgs, 0.0)\n")
-        subprocess.run([sys.executable, "-c", make, old, path, one, str(args.minutes)], check=True)
-        runs: dict[str, list[dict]] = {"old": [], "new": []}
-        for k in range(args.pairs):
-            for tag, tree in (("old", old), ("new", new)) if k % 2 == 0 else (("new", new), ("old", old)):
-                p = subprocess.run([sys.executable, "-c", RUN, tree, path, one, str(args.reps)], capture_output=True, text=True)
-                if p.returncode:
-                    sys.exit(f"{tag} failed:\n{p.stderr[-3000:]}")
-                r = json.loads(p.stdout.strip().splitlines()[-1])
-                runs[tag].append(r)
-                n = r["frames"]
-                print(f"pair {k + 1} {tag}: " + ", ".join(f"{f} {r[f] / n * 1e6:.2f} us/frame"
-                                                          for f in ("bare", "read_log", "none", "both"))
-                      + f"; ratio both {r['bare'] / r['both']:.3f}, none {r['bare'] / r['none']:.3f}"
-                      + f"  (load {os.getloadavg()[0]:.2f})", flush=True)
+        subprocess.run([sys.executable, "-c", make, trees["old"], path, one, str(args.minutes)], check=True)
+
+        def report(k, tag, r, _load):
+            n = r["frames"]
+            print(f"pair {k + 1} {tag}: " + ", ".join(f"{f} {r[f] / n * 1e6:.2f} us/frame"
+                                                      for f in ("bare", "read_log", "none", "both"))
+                  + f"; ratio both {r['bare'] / r['both']:.3f}, none {r['bare'] / r['none']:.3f}"
+                  + f"  (load {load1():.2f})", flush=True)
+        runs = run_pairs(RUN, trees, args.pairs, argv=[path, one, args.reps], report=report)
     print("\nmedians, CPU us per frame (old -> new, new/old):")
     for f in ("bare", "read_log", "none", "both"):
         o = statistics.median(r[f] / r["frames"] * 1e6 for r in runs["old"])
@@ -111,7 +103,7 @@ def main() -> int:
     print("compare JSON (none, both; timing fields left out): " + ("IDENTICAL" if same else "DIFFERENT")
           + f" (old {runs['old'][0]['json_none']} {runs['old'][0]['json_both']}, new "
           + f"{runs['new'][0]['json_none']} {runs['new'][0]['json_both']})")
-    print(f"load average now {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"load average now {load_average(' / ')}")
     return 0 if same else 1
 
 

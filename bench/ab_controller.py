@@ -14,16 +14,15 @@ The inputs: one closed-loop SwD 270 deg run per ESC with that ESC in the loop (s
 interventions are in the record), plus the yaw-rate ESC on the in-wheel-motor car (the blended
 allocation), recorded with OLD's code into --record (reused when it exists).
 NEW_TREE defaults to this checkout. Not part of run.py: a tool for a behaviour-neutral change."""
-import argparse, json, os, subprocess, sys
+import argparse, os, subprocess, sys
+
+from ab_common import CHECKOUT, Worker, add_tree_args, median as med, pair_order, trees_of, worker_prelude
 
 CASES = (("yaw-rate", "suv-thesis"), ("lateral-force", "suv-thesis"), ("combined", "suv-thesis"),
          ("yaw-rate", "suv-in-wheel-motors"))
 
-RECORD = r'''
-import pickle, sys
-sys.path.insert(0, sys.argv[1])
-import rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1])
+RECORD = worker_prelude() + r'''
+import pickle
 from dataclasses import fields
 from rcp_gateway.lockstep.simulate import simulate
 cases = eval(sys.argv[3])
@@ -44,11 +43,8 @@ with open(sys.argv[2], "wb") as f:
     pickle.dump(out, f)
 '''
 
-WORKER = r'''
-import hashlib, json, pickle, sys, time
-sys.path.insert(0, sys.argv[1])
-import rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1])
+WORKER = worker_prelude() + r'''
+import hashlib, json, pickle, time
 from rcp_gateway.algorithms import make_controller
 from rcp_gateway.algorithms.interface import EscInputs
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
@@ -99,42 +95,27 @@ for line in sys.stdin:
 '''
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-ap.add_argument("old")
-ap.add_argument("new", nargs="?", default=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+add_tree_args(ap, CHECKOUT)
 ap.add_argument("--rounds", type=int, default=15, help="alternating replays per record and tree")
 ap.add_argument("--record", default="/tmp/ab_controller_inputs.pkl")
 args = ap.parse_args()
-trees = {"old": os.path.abspath(args.old), "new": os.path.abspath(args.new)}
+trees = trees_of(args)
 if not os.path.exists(args.record):
     subprocess.run([sys.executable, "-c", RECORD, trees["old"], args.record, repr(CASES)], check=True)
-workers, info = {}, {}
-for name, tree in trees.items():
-    w = workers[name] = subprocess.Popen([sys.executable, "-c", WORKER, tree, args.record], text=True,
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-    info[name] = {}
-    for line in w.stdout:
-        if line.strip() == "ready":
-            break
-        d = json.loads(line)
-        info[name][d["key"]] = d
+workers = {name: Worker(WORKER, tree, [args.record]) for name, tree in trees.items()}
+info = {name: {d["key"]: d for d in w.preamble} for name, w in workers.items()}
 keys = list(info["old"])
 load0 = os.getloadavg()
 res = {k: {"old": [], "new": []} for k in keys}
 for r in range(args.rounds):
     for key in keys:
-        for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
-            w = workers[name]
-            w.stdin.write(key + "\n"); w.stdin.flush()
-            res[key][name].append(json.loads(w.stdout.readline()))
+        for name in pair_order(r):
+            res[key][name].append(workers[name].ask(key))
 final = {}
 for name, w in workers.items():
-    w.stdin.write("digest\n"); w.stdin.flush()
-    final[name] = json.loads(w.stdout.readline())
-    w.stdin.close(); w.wait()
+    final[name] = w.ask("digest")
+    w.close()
 load1 = os.getloadavg()
-
-def med(xs):
-    xs = sorted(xs); return xs[len(xs) // 2]
 print(f"{args.rounds} alternating replays per record and tree; load average {load0[0]:.2f} / {load0[1]:.2f} "
       f"at the start, {load1[0]:.2f} / {load1[1]:.2f} at the end (1 / 5 min)")
 print("per step, median over the replays of each replay's median, us: old -> new (old/new)")

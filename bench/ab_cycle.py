@@ -5,12 +5,12 @@ with the lateral-force ESC (plant steps excluded, as bench_loop.measure_compute)
     git archive REV | tar -x -C /tmp/old && python bench/ab_cycle.py /tmp/old [NEW_TREE] [--pairs 3]
 
 NEW_TREE defaults to this checkout. Not part of run.py: a tool for a behaviour-neutral change."""
-import argparse, json, os, subprocess, sys
-RUN = r'''
-import json, sys, time
-sys.path.insert(0, sys.argv[1])
-import numpy as np, rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1])
+import argparse
+
+from ab_common import CHECKOUT, add_tree_args, run_pairs, trees_of, worker_prelude
+RUN = worker_prelude() + r'''
+import json, time
+import numpy as np
 from rcp_gateway.lockstep.simulate import simulate
 wall, cpu, act = [], [], []
 def hook(t, node, gw):
@@ -30,15 +30,9 @@ print(json.dumps({"wall": float(np.median(w)), "wall_act": float(np.median(w[a])
                   "cpu": float(np.median(c)), "cpu_act": float(np.median(c[a])), "n": len(w), "na": int(a.sum())}))
 '''
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-ap.add_argument("old")
-ap.add_argument("new", nargs="?", default=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+add_tree_args(ap, CHECKOUT)
 ap.add_argument("--pairs", type=int, default=3)
 args = ap.parse_args()
-trees = {"old": os.path.abspath(args.old), "new": os.path.abspath(args.new)}
-for i in range(args.pairs):
-    for name in ("old", "new"):
-        load = os.getloadavg()[0]
-        r = json.loads(subprocess.run([sys.executable, "-c", RUN, trees[name]], capture_output=True, text=True,
-                                      check=True).stdout.strip().splitlines()[-1])
-        print(f"{name}: wall median {r['wall']:.1f} / intervening {r['wall_act']:.1f} us; CPU median {r['cpu']:.1f} / "
-              f"intervening {r['cpu_act']:.1f} us ({r['n']} cycles, {r['na']} intervening), load {load:.2f}", flush=True)
+run_pairs(RUN, trees_of(args), args.pairs, report=lambda k, name, r, load: print(
+    f"{name}: wall median {r['wall']:.1f} / intervening {r['wall_act']:.1f} us; CPU median {r['cpu']:.1f} / "
+    f"intervening {r['cpu_act']:.1f} us ({r['n']} cycles, {r['na']} intervening), load {load:.2f}", flush=True))

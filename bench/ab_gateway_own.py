@@ -6,12 +6,12 @@
     git archive REV | tar -x -C /tmp/old && python bench/ab_gateway_own.py /tmp/old [NEW_TREE] [--pairs 3]
 
 Not part of run.py: a tool for a behaviour-neutral change of rcp_gateway/runtime."""
-import argparse, json, os, statistics, subprocess, sys
-RUN = r'''
-import json, sys, time
-sys.path.insert(0, sys.argv[1])
-import numpy as np, rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1])
+import argparse, statistics
+
+from ab_common import CHECKOUT, add_tree_args, run_pairs, trees_of, worker_prelude
+RUN = worker_prelude() + r'''
+import json, time
+import numpy as np
 from rcp_gateway.lockstep.simulate import simulate
 wall, cpu, cwall, ccpu = [], [], [], []
 def hook(t, node, gw):
@@ -37,19 +37,11 @@ print(json.dumps({"wall": float(np.median(w)), "cpu": float(np.median(c)),
                   "cycle": float(np.median(wall)) * 1e6, "n": len(w)}))
 '''
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-ap.add_argument("old")
-ap.add_argument("new", nargs="?", default=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+add_tree_args(ap, CHECKOUT)
 ap.add_argument("--pairs", type=int, default=3)
 args = ap.parse_args()
-trees = {"old": os.path.abspath(args.old), "new": os.path.abspath(args.new)}
-res = {"old": [], "new": []}
-for i in range(args.pairs):
-    for name in ("old", "new"):
-        load = os.getloadavg()[0]
-        r = json.loads(subprocess.run([sys.executable, "-c", RUN, trees[name]], capture_output=True, text=True,
-                                      check=True).stdout.strip().splitlines()[-1])
-        res[name].append(r)
-        print(f"{name}: own (cycle - controller step) median wall {r['wall']:.1f} us, CPU {r['cpu']:.1f} us; "
-              f"whole cycle median {r['cycle']:.1f} us ({r['n']} cycles), load {load:.2f}", flush=True)
+res = run_pairs(RUN, trees_of(args), args.pairs, report=lambda k, name, r, load: print(
+    f"{name}: own (cycle - controller step) median wall {r['wall']:.1f} us, CPU {r['cpu']:.1f} us; "
+    f"whole cycle median {r['cycle']:.1f} us ({r['n']} cycles), load {load:.2f}", flush=True))
 o, n = (statistics.median(x["cpu"] for x in res[k]) for k in ("old", "new"))
 print(f"median of the runs' CPU medians: old {o:.1f} us, new {n:.1f} us, new/old {n / o:.3f}")

@@ -8,36 +8,21 @@ code, timed inside the cycle) gets the same inputs and steps alike; "own" is the
 
 CPU time (thread_time) per cycle: the median over the replays of each replay's mean. Not part of
 run.py: a tool for a behaviour-neutral change of rcp_gateway/runtime."""
-import argparse, importlib, os, statistics, sys, time
+import argparse, statistics, time
+
+from ab_common import CHECKOUT, add_tree_args, import_tree, load_average, trees_of
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-ap.add_argument("old")
-ap.add_argument("new", nargs="?", default=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+add_tree_args(ap, CHECKOUT)
 ap.add_argument("--reps", type=int, default=15)
 args = ap.parse_args()
 
 
-def load(tree):
-    """That tree's rcp_gateway (and sim_plant), imported afresh (the other tree's modules stay
-    alive, out of sys.modules)."""
-    for name in [m for m in sys.modules if m.split(".")[0] in ("rcp_gateway", "sim_plant")]:
-        del sys.modules[name]
-    sys.path.insert(0, tree)
-    try:
-        pkg = importlib.import_module("rcp_gateway")
-        assert pkg.__file__.startswith(tree), pkg.__file__
-        return {"gateway": importlib.import_module("rcp_gateway.runtime.gateway"),
-                "codec": importlib.import_module("rcp_gateway.wire.codec"),
-                "clock": importlib.import_module("rcp_gateway.runtime.clock"),
-                "algorithms": importlib.import_module("rcp_gateway.algorithms"),
-                "vehicle": importlib.import_module("rcp_gateway.algorithms.vehicle"),
-                "simulate": importlib.import_module("rcp_gateway.lockstep.simulate")}
-    finally:
-        sys.path.remove(tree)
-
-
-trees = {"old": os.path.abspath(args.old), "new": os.path.abspath(args.new)}
-mods = {k: load(t) for k, t in trees.items()}
+MODULES = {"gateway": "rcp_gateway.runtime.gateway", "codec": "rcp_gateway.wire.codec",
+           "clock": "rcp_gateway.runtime.clock", "algorithms": "rcp_gateway.algorithms",
+           "vehicle": "rcp_gateway.algorithms.vehicle", "simulate": "rcp_gateway.lockstep.simulate"}
+# each tree's rcp_gateway (and sim_plant), imported afresh (the other tree's modules stay alive)
+mods = {k: import_tree(t, MODULES) for k, t in trees_of(args).items()}
 
 # record what the gateway's bus held at each cycle (with the new tree: the frames are the same, ab_trace)
 cycles = []
@@ -91,10 +76,10 @@ replay(mods["old"]); replay(mods["new"])          # warm-up
 for _ in range(args.reps):
     for k in ("old", "new"):
         res[k].append(replay(mods[k])[:2])
-load = os.getloadavg()
+load = load_average(" / ")
 for what, i in (("Gateway.cycle", 0), ("own (cycle - controller step)", 1)):
     o, n = (statistics.median(r[i] for r in res[k]) for k in ("old", "new"))
     bo, bn = (min(r[i] for r in res[k]) for k in ("old", "new"))
     print(f"{what:32s} old {o:6.1f} us, new {n:6.1f} us per cycle (CPU, median of {args.reps}; best {bo:.1f} / {bn:.1f}): "
           f"new/old {n / o:.3f}")
-print(f"{len(cycles)} cycles replayed, {sum(len(c[2]) for c in cycles)} frames; load {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}")
+print(f"{len(cycles)} cycles replayed, {sum(len(c[2]) for c in cycles)} frames; load {load}")

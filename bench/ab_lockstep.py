@@ -12,16 +12,12 @@ same minutes of a shared machine; the ratios new / old are printed per pair.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 
-RUN = r'''
-import json, sys, time
-sys.path.insert(0, sys.argv[1])
-import rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+from ab_common import add_tree_args, load_average, run_pairs, trees_of, worker_prelude
+
+RUN = worker_prelude() + r'''
+import json, time
 from rcp_gateway.lockstep.simulate import simulate
 runs, duration = int(sys.argv[2]), float(sys.argv[3])
 kw = dict(maneuver="sine-with-dwell", algorithm="lateral-force",
@@ -40,33 +36,24 @@ print(json.dumps({"whole_ms": 1e3 * min(whole), "loop_ms": 1e3 * min(loop),
 '''
 
 
-def run(tree: str, runs: int, duration: float) -> dict:
-    p = subprocess.run([sys.executable, "-c", RUN, tree, str(runs), str(duration)],
-                       capture_output=True, text=True)
-    if p.returncode:
-        sys.exit(f"{tree} failed:\n{p.stderr[-3000:]}")
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("old")
-    ap.add_argument("new", nargs="?", default=os.getcwd())
+    add_tree_args(ap)
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args()
-    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"load average before: {load_average()}")
     print("pair | CPU ms per simulated s, whole simulate() old -> new (ratio) | loop alone old -> new (ratio) "
           "| real-time factor (CPU) old -> new")
-    for k in range(args.pairs):
-        a = run(old, args.runs, args.duration)
-        b = run(new, args.runs, args.duration)
+
+    def pair_done(k, got):
+        a, b = got["old"], got["new"]
         print(f"{k + 1} | {a['whole_ms']:.1f} -> {b['whole_ms']:.1f} ({b['whole_ms'] / a['whole_ms']:.3f}) "
               f"| {a['loop_ms']:.1f} -> {b['loop_ms']:.1f} ({b['loop_ms'] / a['loop_ms']:.3f}) "
               f"| {a['rtf_cpu']:.1f}x -> {b['rtf_cpu']:.1f}x (wall {a['rtf']:.1f}x -> {b['rtf']:.1f}x)", flush=True)
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    run_pairs(RUN, trees_of(args), args.pairs, argv=[args.runs, args.duration], pair_done=pair_done)
+    print(f"load average after: {load_average()}")
     return 0
 
 

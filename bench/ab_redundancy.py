@@ -4,9 +4,9 @@ one process: median per step. The module imports only the standard library, so b
 
     git archive REV | tar -x -C /tmp/old && python bench/ab_redundancy.py /tmp/old
 """
-import importlib.util, os, statistics, sys, time
-spec = importlib.util.spec_from_file_location("old_red", os.path.join(sys.argv[1], "rcp_gateway", "runtime", "redundancy.py"))
-old = importlib.util.module_from_spec(spec); sys.modules["old_red"] = old; spec.loader.exec_module(old)
+import statistics, sys, time
+from ab_common import load1, load_file_module
+old = load_file_module(sys.argv[1], "rcp_gateway/runtime/redundancy.py", "old_red")
 from rcp_gateway.runtime import redundancy as new
 from rcp_gateway.lockstep.simulate import simulate
 calls, params = [], []
@@ -28,5 +28,5 @@ res = {"old": [], "new": []}
 for _ in range(15):
     res["old"].append(run(old, Pold)); res["new"].append(run(new, P))
 o, n = statistics.median(res["old"]), statistics.median(res["new"])
-print(f"{len(calls)} steps x 15 alternating runs, load {os.getloadavg()[0]:.2f}: RedundancyCheck.step "
+print(f"{len(calls)} steps x 15 alternating runs, load {load1():.2f}: RedundancyCheck.step "
       f"old {o:.1f} us, new {n:.1f} us per step ({(o - n) / o:.0%} less); best old {min(res['old']):.1f} new {min(res['new']):.1f}")

@@ -4,12 +4,11 @@ every truth and gateway array (raw bytes), and the run JSON without timing, hash
     git archive REV | tar -x -C /tmp/old && python bench/ab_trace.py /tmp/old [NEW_TREE]   (NEW: the cwd)
 
 Prints one line per run: same / DIFFERENT (and the first differing frame index)."""
-import json, os, subprocess, sys
-RUN = r'''
-import hashlib, json, sys
-sys.path.insert(0, sys.argv[1])
-import numpy as np, rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+import os, sys
+from ab_common import run_worker, worker_prelude
+RUN = worker_prelude() + r'''
+import hashlib, json
+import numpy as np
 from rcp_gateway.lockstep.simulate import simulate
 CASES = [
   ("lf270+shadows", dict(maneuver="sine-with-dwell", algorithm="lateral-force", shadows=("yaw-rate", "combined"), maneuver_params={"amplitude_deg": 270.0})),
@@ -38,9 +37,7 @@ print(json.dumps(out))
 old = os.path.abspath(sys.argv[1]); new = os.path.abspath(sys.argv[2] if len(sys.argv) > 2 else os.getcwd())
 res = {}
 for tag, tree in (("old", old), ("new", new)):
-    p = subprocess.run([sys.executable, "-c", RUN, tree], capture_output=True, text=True)
-    if p.returncode: sys.exit(f"{tag} tree failed:\n{p.stderr[-3000:]}")
-    res[tag] = json.loads(p.stdout.strip().splitlines()[-1])
+    res[tag] = run_worker(RUN, tree, tag=f"{tag} tree")
 bad = 0
 for name, o in res["old"].items():
     n = res["new"].get(name, {})
