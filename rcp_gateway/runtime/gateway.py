@@ -18,7 +18,7 @@ from __future__ import annotations
 import errno
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import can
@@ -81,6 +81,64 @@ _STATUS_VALUES = _status_values_of(_STATUS_TEMPLATE)
 
 # command faults that do not set GW_Fault_InvalidInput (no fault; the bus faults: fault_bus_error)
 _NOT_INVALID_INPUT = (None, *BUS_FAULTS)
+
+
+# python-can's udp_multicast bus hands every frame this node sent back to its own receiver (the
+# multicast loopback; it has no receive_own_messages=False and marks nothing: is_rx True, the
+# sender's address dropped). The gateway remembers what it sent for this long (gateway clock) and
+# at most this many frames, and takes a received copy of one of them (ID and payload) for its
+# own echo, once each: only other copies count as another node sending our frames.
+ECHO_WINDOW_S = 0.5
+ECHO_MAX_FRAMES = 1024
+
+
+def echoes_own_frames(bus) -> bool:
+    """Does this bus (or the bus inside its wrappers: wire.bus.BusWrapper's `inner`) hand the
+    frames it sent back to its receiver, unmarked? python-can's udp_multicast does."""
+    try:
+        from can.interfaces.udp_multicast import UdpMulticastBus
+    except Exception:          # (its msgpack missing, or python-can without it): no such bus here
+        return False
+    seen = 0
+    while bus is not None and seen < 16:
+        if isinstance(bus, UdpMulticastBus):
+            return True
+        bus, seen = getattr(bus, "inner", None), seen + 1
+    return False
+
+
+class SentFrames:
+    """The frames this node sent recently (ID, payload), for telling its own echoes from another
+    node's frames: `take(msg, now)` is True, once, for a copy of one of them sent within
+    ECHO_WINDOW_S (the oldest such one is used up)."""
+
+    def __init__(self, window_s: float = ECHO_WINDOW_S, max_frames: int = ECHO_MAX_FRAMES):
+        self.window_s, self.max_frames = window_s, max_frames
+        self._sent: deque = deque()         # (time sent, ID, payload), oldest first
+
+    def __len__(self) -> int:
+        return len(self._sent)
+
+    def sent(self, msg: can.Message, t: float) -> None:
+        sent = self._sent
+        sent.append((t, msg.arbitration_id, bytes(msg.data)))
+        if len(sent) > self.max_frames:
+            sent.popleft()
+
+    def take(self, msg: can.Message, now: float) -> bool:
+        sent = self._sent
+        oldest = now - self.window_s
+        while sent and not sent[0][0] >= oldest:      # expired (a NaN time too)
+            sent.popleft()
+        frame_id, data = msg.arbitration_id, bytes(msg.data)
+        for i, (t, fid, d) in enumerate(sent):
+            if fid == frame_id and d == data and t >= oldest:     # (a time out of order: too)
+                del sent[i]
+                return True
+        return False
+
+    def clear(self) -> None:
+        self._sent.clear()
 
 
 def is_link_down(err: can.CanError) -> bool:
@@ -229,6 +287,9 @@ class Gateway:
         self.bus_down_reason: str | None = None
         self._probe = False
         self.realtime: str | None = None   # what the real-time process set-up did (runtime.realtime)
+        # a bus that hands our own frames back (udp_multicast): what we sent, to know the echoes
+        self._sent_frames: SentFrames | None = SentFrames() if echoes_own_frames(bus) else None
+        self.own_echoes = 0                # our own frames received back (not another node's)
 
     # -- one cycle ------------------------------------------------------------
     def cycle(self, now: float, lateness: float = 0.0) -> EscCommand:
@@ -335,7 +396,11 @@ class Gateway:
                 continue
             if not frames:
                 if self._is_output(msg):
-                    counters.frames_foreign_command += 1   # another node sends our frames
+                    sent = self._sent_frames
+                    if sent is not None and sent.take(msg, now):
+                        self.own_echoes += 1           # our own frame, handed back by the bus
+                    else:
+                        counters.frames_foreign_command += 1   # another node sends our frames
                 continue       # (error and remote frames are not our frames: the codec rejects them)
             for frame in frames:
                 update(frame, t)
@@ -472,6 +537,8 @@ class Gateway:
                     time.sleep(50e-6)
                 continue
             self.counters.frames_sent += 1
+            if self._sent_frames is not None:
+                self._sent_frames.sent(msg, self._last_t if self._last_t is not None else self.clock.now())
             if self.bus_down:
                 self._link_back()
             return
@@ -495,6 +562,7 @@ class Gateway:
         close. While the link is down the next cycle probes the new bus with its passive command."""
         old, self.bus = self.bus, bus
         self.counters.bus_reopens += 1
+        self._sent_frames = SentFrames() if echoes_own_frames(bus) else None
         self._probe = True
         return old
 
@@ -538,6 +606,8 @@ class Gateway:
         d.update(compute_p50_ms=c50, compute_p99_ms=c99,
                  compute_max_ms=self.compute_time.max * 1e3)
         d.update(self.counters.to_dict())
+        if self._sent_frames is not None:
+            d["frames_own_echo"] = self.own_echoes     # (a bus that echoes: udp_multicast)
         d["rejected_by_reason"] = dict(self.codec.stats.rejected)
         d["e2e"] = dict(self.snapshot.e2e.counts)
         if self.snapshot.redundancy is not None:
