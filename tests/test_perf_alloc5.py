@@ -262,3 +262,30 @@ def test_without_the_jit_the_general_code_runs():
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120,
                          check=True, cwd=Path(__file__).resolve().parents[1])
     assert out.stdout.strip() == "True"
+
+
+def test_a_new_config_is_taken_by_the_brakes_only_compiled_path_too():
+    # ControlAllocator.cfg = ... (ESC.retune(), a calibration write) works its constants out again:
+    # the compiled path then is the general code of the new config, and a cold allocator's
+    from rcp_gateway.algorithms import AllocationConfig, ControlAllocator
+    from rcp_gateway.wire.codec import SteerState
+    v = ControllerVehicleParams.from_toml()
+    fast, general = ControlAllocator(v), ControlAllocator(v)
+    general._fast = None
+    new = replace(fast.cfg, weight_mz=0.4, zeta=0.5, build_rate_bar_per_s=60.0, brake_weight_calm=0.2)
+    lf = lg = (0.0,) * 4
+    for k in range(120):
+        if k == 60:
+            fast.cfg = general.cfg = new
+            assert fast._fast is not None and fast._wv_floats == ControlAllocator(v, new)._wv_floats
+        args = (3000.0 + 40.0 * k, 0.04, None, 0.005, SteerState.UNDERSTEER if k % 3 else SteerState.OVERSTEER)
+        rf = fast.allocate(*args[:2], lf, *args[3:], yaw_rate_error=0.01 * k)
+        rg = general.allocate(*args[:2], lg, *args[3:], yaw_rate_error=0.01 * k)
+        assert repr(rf) == repr(rg)
+        lf, lg = rf.pressure_bar, rg.pressure_bar
+    fast.reset()
+    cold = ControlAllocator(v, new)
+    assert repr(fast.allocate(5000.0, 0.04, lf, 0.005)) == repr(cold.allocate(5000.0, 0.04, lf, 0.005))
+    with pytest.raises(ValueError, match="method"):
+        fast.cfg = replace(new, method="lp")
+    assert AllocationConfig().method == "qp"

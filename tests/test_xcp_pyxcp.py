@@ -118,6 +118,48 @@ def test_pyxcp_reads_the_id_uploads_a_gain_and_a_download_acts_from_the_next_cyc
     print(f"download applied at cycle {k} (t = {result.gateway['t'][k]:.3f} s); first differing command: cycle {differs[0]}")
 
 
+def test_pyxcp_downloads_a_blended_allocation_weight_on_the_motor_car_and_it_acts_at_the_boundary():
+    """The blended allocation's weights (brakes + machines) are characteristics too on a car with
+    machines: a pyxcp download of blending.motor_weight inside the intervention acts in the first
+    cycle after it (0x3A0 or 0x3A1), as the same change through the Python API does."""
+    car = "suv-in-wheel-motors"
+
+    def job(box):
+        gw = _wait_for(box, 0.2)
+        c = gw.xcp.registry.by_name["blending.motor_weight"]
+        with open_master(channel, "virtual", CFG) as m:
+            m.connect()
+            before = upload_float(m, c.address)
+            _wait_for(box, 1.5)                       # inside the intervention
+            download_float(m, c.address, 1.5)
+            after = upload_float(m, c.address)
+            m.disconnect()
+        return {"before": before, "after": after}
+
+    def listener(frames):
+        return lambda msg: frames.append((msg.arbitration_id, bytes(msg.data), msg.timestamp)) \
+            if msg.arbitration_id in (0x3A0, 0x3A1) else None
+
+    channel = "xcp-test-calibrate-blending"
+    ours_f, base_f, ref_f = [], [], []
+    result, got = _run_with_master(channel, job, vehicle=car, bus_listeners=(listener(ours_f),))
+    assert (got["before"], got["after"]) == (pytest.approx(0.1), 1.5)
+    changes = result.xcp["calibration_changes"]
+    assert [(c["name"], c["new"]) for c in changes] == [("blending.motor_weight", 1.5)]
+    k = changes[0]["cycle"]
+    t_k = result.gateway["t"][k]
+    simulate("sine-with-dwell", "yaw-rate", maneuver_params=SWD, vehicle=car, bus_listeners=(listener(base_f),))
+
+    def stage_at_k(t, node, gateway):
+        if gateway.counters.cycles == k and not gateway.xcp.registry.changes and not gateway.xcp.registry.pending:
+            gateway.xcp.registry.stage({"blending.motor_weight": 1.5})
+    simulate("sine-with-dwell", "yaw-rate", maneuver_params=SWD, vehicle=car, xcp=XcpConfig(trial_writes=False),
+             tick_hooks=(stage_at_k,), bus_listeners=(listener(ref_f),))
+    assert ours_f == ref_f                             # XCP download == API change at cycle k, bit for bit
+    first = next(i for i, (a, b) in enumerate(zip(ours_f, base_f)) if a != b)
+    assert t_k <= ours_f[first][2] < t_k + 0.005, (ours_f[first], t_k)
+
+
 def test_pyxcp_daq_list_at_the_cycle_rate_loses_no_packet():
     names = [("gateway.cycle_counter", "U16"), ("state.yaw_rate_ref", "F32"), ("state.yaw_rate_error", "F32"),
              ("output.target_pressure_fl_bar", "F32"), ("state.intervention", "F32")]

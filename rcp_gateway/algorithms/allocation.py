@@ -166,9 +166,9 @@ class ControlAllocator:
 
     def __init__(self, vehicle: ControllerVehicleParams, config: AllocationConfig | None = None):
         self.vehicle = vehicle
-        self.cfg = self.resolved(config or AllocationConfig())
-        if self.cfg.method not in ("qp", "rule"):
-            raise ValueError(f"allocation method {self.cfg.method!r}: use 'qp' or 'rule'")
+        self._cfg = cfg = self.resolved(config or AllocationConfig())
+        if cfg.method not in ("qp", "rule"):
+            raise ValueError(f"allocation method {cfg.method!r}: use 'qp' or 'rule'")
         self.p_max = vehicle.max_pressure_bar
         n = 4
         rows, cols = [], []
@@ -183,14 +183,31 @@ class ControlAllocator:
         self._fresh = False
         self._ext = None            # osqp's compiled solver, when its interface exposes it
         self._ext_views = None
-        cfg = self.cfg
+        self._gains = vehicle.torque_per_bar
+        self._configure()
+
+    @property
+    def cfg(self) -> AllocationConfig:
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, cfg: AllocationConfig) -> None:
+        """A new config between two calls (a calibration write: ESC.retune()): what is worked
+        out from it is worked out again (W_v, the compiled path's constants); the solver's warm
+        start is kept (its settings, eps and max_iter, are the setup's)."""
+        if cfg.method not in ("qp", "rule"):
+            raise ValueError(f"allocation method {cfg.method!r}: use 'qp' or 'rule'")
+        self._cfg = cfg
+        self._configure()
+
+    def _configure(self) -> None:
+        cfg = self._cfg
         # W_v without / with a lateral demand (without one, the side force is free)
         self._wv = {fy: np.array([cfg.weight_fx / cfg.force_norm, w / cfg.force_norm,
                                   cfg.weight_mz / cfg.moment_norm])
                     for fy, w in ((False, 0.0), (True, cfg.weight_fy))}
         self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
-        self._gains = vehicle.torque_per_bar
-        self._rule_method = self.cfg.method == "rule"
+        self._rule_method = cfg.method == "rule"
         self._fast = self._fast_path()
 
     def _fast_path(self):
@@ -735,7 +752,7 @@ class BlendedAllocator:
         if not actuators:
             raise ValueError(f"{vehicle.source or 'vehicle'}: no actuator models to allocate over")
         self.vehicle, self.actuators, self.ts = vehicle, tuple(actuators), float(ts)
-        self.cfg = config or BlendingConfig()
+        self._cfg = config or BlendingConfig()
         self.n = len(self.actuators)
         self._dead = [int(round(m.dead_time / self.ts)) for m in self.actuators]
         self._scale = np.array([max(abs(m.lower), abs(m.upper)) for m in self.actuators])
@@ -743,12 +760,6 @@ class BlendedAllocator:
         self._iu = np.array([(i, j) for j in range(self.n) for i in range(j + 1)]).T
         self._solver = None
         self._ext = None            # osqp's compiled solver, when its interface exposes it
-        c = self.cfg
-        self._wv = {fy: np.array([c.weight_fx / c.force_norm, w / c.force_norm, c.weight_mz / c.moment_norm])
-                    for fy, w in ((False, 0.0), (True, c.weight_fy))}
-        # Per-call work on plain floats (numpy's per-call cost is more than the arithmetic on
-        # a few numbers; the BLAS products stay numpy's): the same numbers as float copies.
-        self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
         self._scale_items = tuple(self._scale)          # numpy scalars, as iterating the array gave
         self._scale_floats = tuple(self._scale.tolist())
         self._pairs = tuple(zip(self._iu[0].tolist(), self._iu[1].tolist()))
@@ -763,6 +774,27 @@ class BlendedAllocator:
         self._eff_cols = None       # the same matrix as its columns of floats
         self._eff_t = None          # its transpose (n x 3, C order), what the compiled code reads
         self._inf = None
+        self._configure()
+
+    @property
+    def cfg(self) -> BlendingConfig:
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, cfg: BlendingConfig) -> None:
+        """A new config between two steps (a calibration write, rcp_gateway.xcp.registry): W_v
+        and the compiled path's constants are worked out again; the state and the solver's warm
+        start are kept (its settings, eps and max_iter, are the setup's)."""
+        self._cfg = cfg
+        self._configure()
+
+    def _configure(self) -> None:
+        c = self._cfg
+        self._wv = {fy: np.array([c.weight_fx / c.force_norm, w / c.force_norm, c.weight_mz / c.moment_norm])
+                    for fy, w in ((False, 0.0), (True, c.weight_fy))}
+        # Per-call work on plain floats (numpy's per-call cost is more than the arithmetic on
+        # a few numbers; the BLAS products stay numpy's): the same numbers as float copies.
+        self._wv_floats = {fy: tuple(wv.tolist()) for fy, wv in self._wv.items()}
         self._cur = None            # the BlendState whose output and pipelines the work array holds
         self._bfast = self._blend_fast_path()
 

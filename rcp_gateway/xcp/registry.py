@@ -1,8 +1,8 @@
 """The memory model behind XCP: the gateway's parameters and signals at fixed addresses.
 
 Calibration characteristics: every numeric field of the active controller's calibration
-dataclasses (today its gains and its allocation config, read through
-`calibration_groups`). New fields show up without touching this module; their unit and
+dataclasses (today its gains and its allocation config, and on a car with electric machines
+its blended allocation's config, read through `calibration_groups`). New fields show up without touching this module; their unit and
 limits come from the field's own metadata (`field(metadata={"unit": ..., "min": ...,
 "max": ...})`), else from `DECLARED` below, else from a generic rule that is reported as
 such in the A2L and `Registry.undeclared`.
@@ -86,6 +86,10 @@ DECLARED: dict[str, tuple[str, float, float, str]] = {
     "understeer_front_factor": ("-", 0.0, 10.0, "understeer: front brake weight factor"),
     "rear_in_oversteer": ("-", 0.0, 1.0, "1: rear brakes allowed in oversteer"),
     "tyre_margin": ("-", 0.0, 1.0, "share of the remaining tyre capacity used"),
+    # blended allocation, brakes + electric machines (BlendingConfig; its other fields share
+    # the names, units and limits above)
+    "motor_weight": ("-", 0.0, 10.0, "W_u of an electric machine (SAE: constant)"),
+    "fixed_motor_weight": ("-", 0.0, 10.0, "machine W_u when the weights are fixed (dynamic 0)"),
 }
 # Fields that are configuration, not calibration: not offered (a change would not act, or
 # would change the solver rather than the control law).
@@ -94,6 +98,8 @@ EXCLUDED = {
     ("allocation", "method"): "not numeric: chosen when the controller is built",
     ("allocation", "eps"): "solver tolerance, not a control-law parameter",
     ("allocation", "max_iter"): "solver iteration limit, not a control-law parameter",
+    ("blending", "eps"): "solver tolerance, not a control-law parameter",
+    ("blending", "max_iter"): "solver iteration limit, not a control-law parameter",
 }
 
 MEASUREMENT_UNITS: dict[str, str] = {
@@ -140,18 +146,57 @@ class Measurement:
 
 def calibration_groups(controller) -> dict[str, object]:
     """The controller's calibration dataclasses by group name. A controller may publish its
-    own with a `calibration()` method; otherwise its `gains` and its allocator's config."""
+    own with a `calibration()` method; otherwise its `gains` and its allocator's config. On a
+    car with electric machines also "blending": the config of the blended allocation (brakes
+    + machines) the ESC steps there (its `blending_config`, the blender's once built)."""
     own = getattr(controller, "calibration", None)
     if callable(own):
-        return dict(own())
-    groups = {}
-    gains = getattr(controller, "gains", None)
-    if is_dataclass(gains):
-        groups["gains"] = gains
-    alloc = getattr(getattr(controller, "allocator", None), "cfg", None)
-    if is_dataclass(alloc):
-        groups["allocation"] = alloc
+        groups = dict(own())
+    else:
+        groups = {}
+        gains = getattr(controller, "gains", None)
+        if is_dataclass(gains):
+            groups["gains"] = gains
+        alloc = getattr(getattr(controller, "allocator", None), "cfg", None)
+        if is_dataclass(alloc):
+            groups["allocation"] = alloc
+    blend = _blending_config(controller)
+    if blend is not None and "blending" not in groups:
+        groups["blending"] = blend
     return groups
+
+
+def _blending_config(controller):
+    """The blended allocation's config of a controller on a car with machines, else None."""
+    cfg = getattr(controller, "blending_config", None)
+    vehicle = getattr(controller, "vehicle", None)
+    if not is_dataclass(cfg) or not getattr(vehicle, "has_motors", False):
+        return None
+    blender = getattr(controller, "blender", None)
+    return blender.cfg if blender is not None else cfg
+
+
+def retune(controller, built: dict[str, object]) -> None:
+    """Give the controller new calibration dataclasses by group (between two steps). The
+    controller's own retune() takes its groups; "blending", which the ESCs do not publish
+    themselves, is set here on the controller's config and its blender (the state and the
+    solver's warm start kept, as retune() keeps the brakes-only allocator's)."""
+    built = dict(built)
+    blend = built.pop("blending", None) if "blending" not in _retune_params(controller) else None
+    if built or blend is None:
+        controller.retune(**built)
+    if blend is not None:
+        controller.blending_config = blend
+        if getattr(controller, "blender", None) is not None:
+            controller.blender.cfg = blend
+
+
+def _retune_params(controller) -> tuple[str, ...]:
+    import inspect
+    try:
+        return tuple(inspect.signature(controller.retune).parameters)
+    except (TypeError, ValueError):
+        return ()
 
 
 def _field_kind(hint) -> tuple[str | None, bool]:
@@ -392,7 +437,7 @@ class Registry:
         current = {c.name: getattr(calibration_groups(self.controller)[c.group], c.field)
                    for c in self.characteristics}
         built = self._build({**current, **self.pending, **self.under_trial})
-        spare.retune(**built)
+        retune(spare, built)
         return spare
 
     def end_trial(self, tried: dict[str, float | None], reason: str | None) -> None:
@@ -429,7 +474,7 @@ class Registry:
         old = {n: getattr(calibration_groups(self.controller)[self.by_name[n].group], self.by_name[n].field)
                for n in changes}
         built = self._build(changes)
-        self.controller.retune(**{f"{g}": obj for g, obj in built.items()})
+        retune(self.controller, built)
         entries = [{"t": now, "cycle": cycle, "name": n, "old": old[n], "new": v} for n, v in changes.items()]
         self.changes += entries
         return entries
