@@ -375,6 +375,7 @@ def test_status_values_clamp_as_clamp_did():
     gw = _gateway()
     seen = []
     gw.codec.message = lambda name, values, t: seen.append(values)
+    gw._status_at = None        # (the values through message(); the tuple encoder: test_perf_runtime5.py)
     extremes = (-1e12, -1e4, -0.0, 0.0, 1.5, 1e4, 1e12, math.inf, -math.inf, math.nan)
     for fault in (None, "yaw_rate_stale", *BUS_FAULTS):
         for y in extremes:

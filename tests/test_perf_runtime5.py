@@ -285,15 +285,21 @@ class _Overruns:
     overruns = 0
 
 
-def test_status_values_without_input_faults_are_the_template_filled(monkeypatch):
-    codec = Codec()
+def _message_fields(msg: can.Message) -> tuple:
+    return (msg.arbitration_id, bytes(msg.data), repr(msg.timestamp), msg.is_extended_id, msg.is_remote_frame,
+            msg.is_error_frame, msg.is_fd, msg.dlc, msg.channel, msg.is_rx, msg.bitrate_switch,
+            msg.error_state_indicator)
+
+
+def test_status_frame_without_input_faults_is_the_template_filled_and_encoded():
+    codec, plain = Codec(), Codec()
     bus = can.Bus(interface="virtual", channel="perf5-status", receive_own_messages=False)
     try:
         gw = G.Gateway(bus, codec, G.GatewayConfig(algorithm="yaw-rate"), SimulatedClock())
-        seen = []
-        monkeypatch.setattr(codec, "message", lambda name, values, ts=0.0: seen.append((name, dict(values), ts)))
+        assert gw._status_at is not None
         rng = random.Random(55)
         faults = (None, "bus_down", "rx_overflow", "bus_off", "controller_output_invalid", "yaw_rate_stale")
+        errors = 0
         for i in range(3000):
             cmd = EscCommand((0.0,) * 4, rng.choice(list(ControlMode)), rng.random() < 0.5,
                              rng.choice(list(SteerState)), rng.choice((0.0, -0.0, 1e9, -1e9, math.nan, 123.4)),
@@ -310,13 +316,130 @@ def test_status_values_without_input_faults_are_the_template_filled(monkeypatch)
                 gw._ratekeeper.overruns = rng.randint(0, 3)
             overrun_seen = rng.randint(0, 3)
             gw._bus_error, gw._overflow, gw._overrun_seen = bus_error, overflow, overrun_seen
-            want = _old_status_values(gw, cmd, input_faults, lateness)
+            values = _old_status_values(gw, cmd, input_faults, lateness)
             want_state = (gw._bus_error, gw._overrun_seen)
+            try:
+                want = _message_fields(plain.message(G.STATUS_FRAME, values, 0.25 * i))
+            except Exception as err:                # (NaN: the general path rejects it)
+                want = (type(err), str(err))
             gw._bus_error, gw._overflow, gw._overrun_seen = bus_error, overflow, overrun_seen
-            gw._status_message(cmd, input_faults, lateness, 0.25 * i)
-            name, got, ts = seen[-1]
-            assert name == G.STATUS_FRAME and ts == 0.25 * i
-            assert _bits(list(got.items())) == _bits(list(want.items())), (cmd, input_faults, lateness)
+            try:
+                got = _message_fields(gw._status_message(cmd, input_faults, lateness, 0.25 * i))
+            except Exception as err:
+                got = (type(err), str(err))
+                errors += 1
+            assert got == want, (cmd, input_faults, lateness)
             assert (gw._bus_error, gw._overrun_seen) == want_state
+            assert codec.stats == plain.stats
+        assert 0 < errors < 2000
     finally:
         bus.shutdown()
+
+
+def test_status_row_is_the_template_in_its_order():
+    row = G._status_row_of(G._STATUS_TEMPLATE)(1, 2, 3, 4, 5.0, 6.0, 7, 8, 9)
+    want = dict(G._STATUS_TEMPLATE, algorithm=1, esc_active=2, steer_state=3, cycle_counter=4, yaw_moment_demand=5.0,
+                cycle_lateness=6.0, fault_invalid_input=7, fault_overrun=8, fault_bus_error=9)
+    assert list(zip(G._STATUS_TEMPLATE, row)) == list(want.items())
+    with pytest.raises(ValueError):
+        G._status_row_of({"algorithm": 0})
+
+
+# -- gateway: the command frame through the codec's tuple encoder ------------------------------------
+
+def test_command_frame_is_command_message():
+    import numpy as np
+    codec, plain = Codec(), Codec()
+    bus = can.Bus(interface="virtual", channel="perf5-command", receive_own_messages=False)
+    try:
+        gw = G.Gateway(bus, codec, G.GatewayConfig(algorithm="yaw-rate"), SimulatedClock())
+        assert gw._command_at is not None
+        rng = random.Random(56)
+        pool = (0.0, -0.0, 5.0, 199.99, 200.0, 250.0, 1e300, -1.0, math.nan, math.inf, 3, np.float64(7.5), True)
+        kinds = Counter()
+        for i in range(5000):
+            tp = tuple(rng.choice(pool) if rng.random() < 0.3 else rng.uniform(0.0, 200.0) for _ in range(4))
+            shape = rng.random()
+            if shape < 0.05:
+                tp = list(tp)
+            elif shape < 0.08:
+                tp = tp[:3]
+            cmd = EscCommand(tp, rng.choice(list(ControlMode)), False, SteerState(0), 0.0, None)
+            try:
+                want = _message_fields(plain.command_message(cmd.target_pressure_bar, cmd.control_mode, 0.005 * i))
+            except Exception as err:
+                want = (type(err), str(err))
+            try:
+                got = _message_fields(gw._command_message(cmd, 0.005 * i))
+                kinds["sent"] += 1
+            except Exception as err:
+                got = (type(err), str(err))
+                kinds[type(err).__name__] += 1
+            assert got == want, tp
+            assert codec.stats == plain.stats
+        assert kinds["sent"] > 1000 and kinds["FrameError"] > 100 and kinds["ValueError"] > 10
+    finally:
+        bus.shutdown()
+
+
+# -- NativeSource: the codec's fused decode asked directly -------------------------------------------
+
+def _random_message(rng, codec, good):
+    u = rng.random()
+    msg = rng.choice(good)
+    data = bytearray(msg.data)
+    kw = dict(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False, timestamp=rng.random())
+    if u < 0.1:
+        data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)        # a bit flipped: CRC, range
+        kw["data"] = bytes(data)
+    elif u < 0.15:
+        kw["data"] = bytes(data[:-1])                                 # wrong DLC
+    elif u < 0.2:
+        kw["is_extended_id"] = True
+    elif u < 0.23:
+        kw.update(is_remote_frame=True, data=b"", dlc=len(data))
+    elif u < 0.26:
+        kw.update(is_error_frame=True)
+    elif u < 0.29:
+        kw.update(is_fd=True)
+    elif u < 0.33:
+        kw["arbitration_id"] = rng.choice((0x3A0, 0x3B0, 0x3A1, 0x7FF, 0x123, 0x000))
+    return can.Message(**kw)
+
+
+def test_native_source_frames_are_codec_decode():
+    from rcp_gateway.inputs.sources import NativeSource
+    from rcp_gateway.lockstep.simulate import simulate
+    from rcp_gateway.wire.own_frames import is_gateway_output
+    good = []
+    simulate("sine-with-dwell", "yaw-rate", maneuver_params={"amplitude_deg": 100.0},
+             bus_listeners=(lambda m: good.append(m) if len(good) < 3000 else None,))
+    fast_codec, plain = Codec(), Codec()
+    source = NativeSource(fast_codec)
+    rng = random.Random(57)
+    outcomes = Counter()
+    for _ in range(20_000):
+        msg = _random_message(rng, plain, good)
+        if msg.arbitration_id in source.output_ids and is_gateway_output(msg, source.output_ids):
+            want = []
+        else:
+            try:
+                want = [plain.decode(msg)]
+            except Exception as err:
+                want = (type(err), getattr(err, "reason", None), str(err))
+        try:
+            got = source.frames(msg)
+        except Exception as err:
+            got = (type(err), getattr(err, "reason", None), str(err))
+        if isinstance(want, list):
+            assert isinstance(got, list) and len(got) == len(want)
+            assert [(f.name, f.frame_id, _bits(list(f.values.items())), repr(f.timestamp)) for f in got] == \
+                [(f.name, f.frame_id, _bits(list(f.values.items())), repr(f.timestamp)) for f in want]
+            assert all(type(f) is Frame for f in got)
+            outcomes["frames" if want else "ours"] += 1
+        else:
+            assert got == want
+            outcomes[want[1]] += 1
+        assert fast_codec.stats == plain.stats
+    assert outcomes["frames"] > 5000 and outcomes["ours"] > 100 and outcomes["bad_crc"] > 100
+    assert {"wrong_dlc", "unknown_id", "not_a_data_frame", "not_classic_can"} <= set(outcomes)

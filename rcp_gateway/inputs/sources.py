@@ -74,11 +74,25 @@ class NativeSource:
         self.frame_timeouts = None
         self.missing_inputs = frozenset()
         self.output_ids = gateway_output_ids(self.codec)
+        # ID -> the codec's fused decode of its classic data frames (Codec.frame_function), for
+        # the IDs of the DBC that have one (asked once an ID)
+        self._fused: dict[int, object] = {}
 
     def frames(self, msg: can.Message) -> list[Frame]:
         # (the ID test first: most frames are inputs, and this runs for every frame)
-        if msg.arbitration_id in self.output_ids and is_gateway_output(msg, self.output_ids):
+        frame_id = msg.arbitration_id
+        if frame_id in self.output_ids and is_gateway_output(msg, self.output_ids):
             return []
+        # codec.decode(msg)'s first step written in: the fused decode of a classic data frame,
+        # counted as decode() counts it; whatever it leaves undecided (None), and any other
+        # frame, through decode() itself
+        fn = self._fused.get(frame_id)
+        if fn is None and frame_id not in self._fused and len(self._fused) < 4096:
+            fn = self._fused[frame_id] = self.codec.frame_function(frame_id)
+        if (fn is not None and not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd)
+                and (frame := fn(msg.data, msg.timestamp)) is not None):
+            self.codec.stats.decoded[frame.name] += 1
+            return [frame]
         return [self.codec.decode(msg)]
 
     def is_output(self, msg: can.Message) -> bool:

@@ -62,22 +62,22 @@ _STATUS_TEMPLATE = dict.fromkeys(("algorithm", "esc_active", "steer_state", "cyc
 
 
 
-def _status_values_of(template: dict):
-    """values(algorithm, esc_active, steer_state, cycle_counter, yaw_moment_demand, cycle_lateness,
-    fault_invalid_input, fault_overrun, fault_bus_error): the template's copy with those set and
-    every other fault bit 0 (_status_message without input faults: nearly every cycle), as one
-    dict display in the template's order (tests/test_perf_runtime5.py)."""
+def _status_row_of(template: dict):
+    """row(algorithm, esc_active, steer_state, cycle_counter, yaw_moment_demand, cycle_lateness,
+    fault_invalid_input, fault_overrun, fault_bus_error): the values of the template's copy with
+    those set and every other fault bit 0 (_status_message without input faults: nearly every
+    cycle), as one tuple in the template's order (tests/test_perf_runtime5.py)."""
     given = ("algorithm", "esc_active", "steer_state", "cycle_counter", "yaw_moment_demand", "cycle_lateness",
              "fault_invalid_input", "fault_overrun", "fault_bus_error")
     if not set(given) <= set(template):
         raise ValueError(f"status template {list(template)} lacks {sorted(set(given) - set(template))}")
-    items = ", ".join(f"{k!r}: {k if k in given else repr(v)}" for k, v in template.items())
+    items = ", ".join(k if k in given else repr(v) for k, v in template.items())
     namespace: dict = {}
-    exec(compile(f"def values({', '.join(given)}):\n    return {{{items}}}\n", "<status values>", "exec"), namespace)
-    return namespace["values"]
+    exec(compile(f"def row({', '.join(given)}):\n    return ({items},)\n", "<status row>", "exec"), namespace)
+    return namespace["row"]
 
 
-_STATUS_VALUES = _status_values_of(_STATUS_TEMPLATE)
+_STATUS_ROW = _status_row_of(_STATUS_TEMPLATE)
 
 # command faults that do not set GW_Fault_InvalidInput (no fault; the bus faults: fault_bus_error)
 _NOT_INVALID_INPUT = (None, *BUS_FAULTS)
@@ -238,6 +238,11 @@ class Gateway:
         self._yaw_moment_range = codec.signal_range("yaw_moment_demand")
         self._lateness_range = codec.signal_range("cycle_lateness")
         self._status_template = dict(_STATUS_TEMPLATE)
+        # the codec's encoders of 0x3A0 and 0x3B0 from a tuple (message_at_function: the lines of
+        # message(), without its dict; None: no compiled layout, message() does it all)
+        self._command_at = codec.message_at_function(
+            COMMAND_FRAME, {**{f"target_pressure_{w}_bar": i for i, w in enumerate(WHEELS)}, "control_mode": 4})
+        self._status_at = codec.message_at_function(STATUS_FRAME, {k: i for i, k in enumerate(_STATUS_TEMPLATE)})
         vehicle = vehicle or ControllerVehicleParams.from_toml()
         self.max_pressure_bar = vehicle.max_pressure_bar
         # A limit the command frame cannot carry would be clipped by the encoder, not obeyed.
@@ -340,7 +345,7 @@ class Gateway:
 
         if self.config.transmit and (not self.bus_down or self._probe):
             self._probe = False      # while down: this passive command is the probe
-            self.send(self.codec.command_message(command.target_pressure_bar, command.control_mode, now))
+            self.send(self._command_message(command, now))
             if not self.bus_down and self.motor_frame:
                 self.send(self._motor_message(command, now))
             if not self.bus_down:
@@ -461,6 +466,20 @@ class Gateway:
                     return passive_command("controller_output_invalid")   # also: torque on a car without machines
         return command
 
+    def _command_message(self, command: EscCommand, now: float) -> can.Message:
+        """codec.command_message(command.target_pressure_bar, command.control_mode, now): a 4-tuple
+        of pressures through the codec's tuple encoder (the same lines as message()'s, counted
+        as there); anything else, or what that encoder leaves to message() (a value to reject),
+        through command_message itself."""
+        tp, mode = command.target_pressure_bar, command.control_mode
+        fn = self._command_at
+        if fn is not None and tp.__class__ is tuple and len(tp) == 4:
+            msg = fn((*tp, int(mode)), 0, now)
+            if msg is not None:
+                self.codec.stats.encoded[COMMAND_FRAME] += 1
+                return msg
+        return self.codec.command_message(tp, mode, now)
+
     def _motor_message(self, command: EscCommand, now: float) -> can.Message:
         """0x3A1: the machines' torque targets; zero whenever the command is passive (any fault,
         stale input, passive ESC), the same safe state as the HCU's release."""
@@ -489,9 +508,13 @@ class Gateway:
             yaw_moment = hi if hi < x else x
             lo, hi = self._lateness_range
             x = lo if lo > lateness else lateness
-            return self.codec.message(STATUS_FRAME, _STATUS_VALUES(algorithm, active, steer, counter, yaw_moment,
-                                                                   hi if hi < x else x, invalid, int(overrun),
-                                                                   bus_error), now)
+            values = _STATUS_ROW(algorithm, active, steer, counter, yaw_moment, hi if hi < x else x, invalid,
+                                 int(overrun), bus_error)
+            fn = self._status_at
+            if fn is not None and (msg := fn(values, 0, now)) is not None:
+                self.codec.stats.encoded[STATUS_FRAME] += 1        # (counted as message() counts)
+                return msg
+            return self.codec.message(STATUS_FRAME, dict(zip(_STATUS_TEMPLATE, values)), now)
         # every signal of the frame, in the order it always had, the fault bits 0 (a copy of
         # the template made once: cheaper than building the dict each cycle)
         values = self._status_template.copy()
