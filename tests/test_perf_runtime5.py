@@ -443,3 +443,25 @@ def test_native_source_frames_are_codec_decode():
         assert fast_codec.stats == plain.stats
     assert outcomes["frames"] > 5000 and outcomes["ours"] > 100 and outcomes["bad_crc"] > 100
     assert {"wrong_dlc", "unknown_id", "not_a_data_frame", "not_classic_can"} <= set(outcomes)
+
+
+# -- gateway: the active controller alone, without the loop over shadows --------------------------------
+
+def test_active_controllers_counting_without_shadows_is_the_loops():
+    """The interventions and fault cycles of the active controller: counted by the loop over
+    every controller (a run with a shadow, which commands nothing) and by the no-shadow path."""
+    from rcp_gateway.lockstep.simulate import simulate
+    kw = dict(maneuver_params={"amplitude_deg": 270.0}, faults=("drop:0x0D0@2.0-2.5",))
+    gws = []
+    hook = lambda t, node, gw: gws.append(gw) if not any(g is gw for g in gws) else None     # noqa: E731
+    alone = simulate("sine-with-dwell", "lateral-force", tick_hooks=(hook,), **kw)
+    with_shadow = simulate("sine-with-dwell", "lateral-force", shadows=("yaw-rate",), tick_hooks=(hook,), **kw)
+    assert alone.interventions["lateral-force"] == with_shadow.interventions["lateral-force"]
+    assert alone.interventions["lateral-force"]["count"] > 0
+    a, b = (g.interventions["lateral-force"] for g in (gws[0], gws[-1]))
+    assert _bits([(e.start, e.end, e.wheels, e.peak_pressure_per_wheel_bar) for e in a.episodes]) == \
+        _bits([(e.start, e.end, e.wheels, e.peak_pressure_per_wheel_bar) for e in b.episodes])
+    assert a.pressure_cycles == b.pressure_cycles and a.activations == b.activations
+    assert gws[0].fault_cycles["lateral-force"] == gws[-1].fault_cycles["lateral-force"]
+    assert len(gws) == 2 and not gws[0].shadows and gws[1].shadows
+    assert sum(gws[0].fault_cycles["lateral-force"].values()) >= 1     # a fault counted (the start)

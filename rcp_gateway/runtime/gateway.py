@@ -316,9 +316,10 @@ class Gateway:
         if self.xcp is not None:   # XCP commands, then calibration applied at this boundary
             self.xcp.before_step(self, now)
 
+        shadows = self.shadows
         t0 = time.perf_counter()
         command = self._step_safely(self.controller, inputs, dt)
-        shadow_commands = [self._step_safely(c, inputs, dt) for c in self.shadows]
+        shadow_commands = [self._step_safely(c, inputs, dt) for c in shadows] if shadows else []
         self.compute_time.append(time.perf_counter() - t0)
         if self.bus_down:   # nothing we command reaches the HCU: say so, in the safe state
             command = passive_command(BUS_DOWN_FAULT)
@@ -328,14 +329,23 @@ class Gateway:
             command = passive_command(bus_fault)
 
         interventions, fault_cycles = self.interventions, self.fault_cycles
-        for ctrl, cmd in zip((self.controller, *self.shadows), (command, *shadow_commands)):
-            # (engaged_of(cmd) written in; the arguments by position: the same call)
-            diag = cmd.diagnostics
+        if not shadows:        # (the loop below for the active controller alone: the same calls)
+            name = self.controller.name
+            diag = command.diagnostics
             trigger, engaged = diag.get("trigger", 0.0), diag.get("intervention")
-            interventions[ctrl.name].update(now, cmd.target_pressure_bar, trigger,
-                                            None if engaged is None else engaged > 0.5)
-            if cmd.fault:
-                fault_cycles[ctrl.name][cmd.fault] += 1
+            interventions[name].update(now, command.target_pressure_bar, trigger,
+                                       None if engaged is None else engaged > 0.5)
+            if command.fault:
+                fault_cycles[name][command.fault] += 1
+        else:
+            for ctrl, cmd in zip((self.controller, *shadows), (command, *shadow_commands)):
+                # (engaged_of(cmd) written in; the arguments by position: the same call)
+                diag = cmd.diagnostics
+                trigger, engaged = diag.get("trigger", 0.0), diag.get("intervention")
+                interventions[ctrl.name].update(now, cmd.target_pressure_bar, trigger,
+                                                None if engaged is None else engaged > 0.5)
+                if cmd.fault:
+                    fault_cycles[ctrl.name][cmd.fault] += 1
         self.last_command = command
         self.counters.cycles += 1
         if command.control_mode == ControlMode.PASSIVE:
