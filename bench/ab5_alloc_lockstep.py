@@ -5,6 +5,7 @@ and gateway array (raw bytes: the command arrays among them), and the run JSON w
 hashed per run. bench/ab_trace.py's machinery with motor-car cases (ab_trace has one).
 
     python bench/ab5_alloc_lockstep.py OLD_TREE [NEW_TREE]   (NEW: the cwd)
+    python bench/ab5_alloc_lockstep.py OLD_TREE [NEW_TREE] --time   (timing instead: simulate() CPU time)
 
 Prints one line per run: same / DIFFERENT (and the first differing frame index), and how many
 blended steps the new tree's allocators took on the compiled path."""
@@ -51,7 +52,37 @@ for name, kw in CASES:
     out[name] = {"steps": dict(CNT), "arrays+json": h.hexdigest()[:16], "frames": hashlib.sha256("".join(fh).encode()).hexdigest()[:16], "fh": fh}
 print(json.dumps(out))
 '''
+RUN_T = r'''
+import sys, time
+sys.path.insert(0, sys.argv[1])
+import rcp_gateway
+assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+from rcp_gateway.lockstep.simulate import simulate
+kw = dict(maneuver="sine-with-dwell", algorithm=sys.argv[3], vehicle=sys.argv[2], maneuver_params={"amplitude_deg": 270.0})
+simulate(**kw)   # warm-up
+best = min((lambda t0: (simulate(**kw), time.process_time() - t0)[1])(time.process_time()) for _ in range(3))
+print(best)
+'''
+timing = "--time" in sys.argv
+if timing:
+    sys.argv.remove("--time")
 old = os.path.abspath(sys.argv[1]); new = os.path.abspath(sys.argv[2] if len(sys.argv) > 2 else os.getcwd())
+if timing:
+    # CPU time of one whole simulate() of a SwD 270 (best of 3, after a warm-up), old and new
+    # alternating in subprocesses, 3 pairs per car and ESC
+    print(f"load average at start: {' '.join(open('/proc/loadavg').read().split()[:3])}")
+    for car in ("suv-in-wheel-motors", "compact-brake-blending"):
+        for alg in ("yaw-rate", "lateral-force"):
+            t = {"old": [], "new": []}
+            for _ in range(3):
+                for tag, tree in (("old", old), ("new", new)):
+                    p = subprocess.run([sys.executable, "-c", RUN_T, tree, car, alg], capture_output=True, text=True)
+                    if p.returncode: sys.exit(p.stderr[-2000:])
+                    t[tag].append(float(p.stdout.strip().splitlines()[-1]))
+            o, n = min(t["old"]), min(t["new"])
+            print(f"{car} {alg}: simulate() CPU {o * 1e3:.0f} -> {n * 1e3:.0f} ms (ratio {n / o:.3f})", flush=True)
+    print(f"load average at end: {' '.join(open('/proc/loadavg').read().split()[:3])}")
+    sys.exit(0)
 res = {}
 for tag, tree in (("old", old), ("new", new)):
     p = subprocess.run([sys.executable, "-c", RUN, tree], capture_output=True, text=True)

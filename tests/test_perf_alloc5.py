@@ -289,3 +289,20 @@ def test_a_new_config_is_taken_by_the_brakes_only_compiled_path_too():
     with pytest.raises(ValueError, match="method"):
         fast.cfg = replace(new, method="lp")
     assert AllocationConfig().method == "qp"
+
+
+@pytest.mark.parametrize("name", MOTOR_CARS + ("suv_thesis.toml",))
+def test_moment_capacity_compiled_is_the_general_sum(name):
+    v = ControllerVehicleParams.from_toml(VEHICLES / name)
+    fast, general = _pair(v)
+    rng = np.random.default_rng(11)
+    angles = [0.0, -0.0, 1e-300, -0.6, 0.6, *rng.uniform(-0.5, 0.5, 300).tolist()]
+    for steer in angles:
+        for sign in (1.0, -1.0, 0.0, -0.0, 2.5, 1):
+            a, b = fast.moment_capacity(sign, steer), general.moment_capacity(sign, steer)
+            assert struct.pack("<d", a) == struct.pack("<d", b) and type(a) is type(b) is float, (steer, sign)
+    # with an actuator whose range is one-sided and a custom set
+    acts = (replace(v.actuators[0], lower=-50.0),) + v.actuators[1:]
+    fast, general = _pair(v, actuators=acts)
+    for steer in angles[:50]:
+        assert struct.pack("<d", fast.moment_capacity(-1.0, steer)) == struct.pack("<d", general.moment_capacity(-1.0, steer))

@@ -258,6 +258,7 @@ def entry_points(dispatchers):
 #       kept, which the general code leaves a numpy scalar); -1 if x is not finite (nothing
 #       written).
 #   _blend_advance(w): the state advanced by the command in U.
+#   _blend_capacity(w, E, sign): moment_capacity()'s sum.
 B_HEADER = 24         # n, D, the regions' offsets (19 floats), rounded up to 64 bytes
 B_REGIONS = ("WBT", "N2T", "VEC", "U", "PRED", "LO", "UP", "LOS", "UPS", "WU", "PX", "PICK", "OUT", "PIPE",
              "DEAD", "AC", "G")
@@ -437,18 +438,38 @@ def _blend_finish(w, x):
     return 0
 
 
+def _blend_capacity(w, E, sign):
+    """moment_capacity(): sum(max(sign e upper, sign e lower, 0.0)) over the actuators, e their
+    Mz per N m; max() of three as the builtin (a later one only if greater), the sum from 0."""
+    n = int(w[0])
+    o_ac = int(w[O_AC])
+    total = 0.0
+    for i in range(n):
+        ac = o_ac + B_AC * i
+        se = sign * E[i, 2]
+        m = se * w[ac + 4]
+        b = se * w[ac + 3]
+        if b > m:
+            m = b
+        if 0.0 > m:
+            m = 0.0
+        total = total + m
+    return total
+
+
 _blend_compiled = None
 
 
 def blend_compiled():
-    """(columns, prepare, hessian, finish, advance), compiled on first use (or loaded from
+    """(columns, prepare, hessian, finish, advance, capacity), compiled on first use (or loaded from
     numba's cache), one explicit signature each; None without numba or with NUMBA_DISABLE_JIT."""
     global _blend_compiled
     if _blend_compiled is None and numba is not None and not numba.config.DISABLE_JIT:
         r1, r2 = types.Array(float64, 1, "C", readonly=True), types.Array(float64, 2, "C", readonly=True)
         a1, a2 = float64[::1], float64[:, ::1]
         sigs = ((_blend_columns, int64(a1, r2, a2)), (_blend_prepare, int64(a1, r2, types.UniTuple(float64, 5), int64)),
-                (_blend_hessian, int64(a1, a2)), (_blend_finish, int64(a1, r1)), (_blend_advance, int64(a1)))
+                (_blend_hessian, int64(a1, a2)), (_blend_finish, int64(a1, r1)), (_blend_advance, int64(a1)),
+                (_blend_capacity, float64(a1, r2, float64)))
         try:
             _blend_compiled = tuple(numba.njit(sig, cache=True, fastmath=False, error_model="python")(f)
                                     for f, sig in sigs)

@@ -847,9 +847,9 @@ class BlendedAllocator:
         plan = tuple((brake, wheel) for wheel, _, brake in self._columns)
         usual = plan in (tuple((True, k) for k in range(4)),
                          tuple((True, k) for k in range(4)) + tuple((False, k) for k in range(4)))
-        return (*_K.entry_points(compiled), w, WBT, WBT.T, N2T, view["VEC"], view["U"], view["PRED"],
+        return (*_K.entry_points(compiled[:5]), w, WBT, WBT.T, N2T, view["VEC"], view["U"], view["PRED"],
                 view["LO"], view["UP"], view["LOS"], view["UPS"], view["WU"], view["PX"], view["PICK"],
-                view["OUT"], pipe, plan, usual)
+                view["OUT"], pipe, plan, usual, _K.entry_points(compiled[5:])[0])
 
     def _load(self, state) -> bool:
         """Put a BlendState the work array does not hold into it; False (the general code)
@@ -954,7 +954,7 @@ class BlendedAllocator:
                 or (state is not self._cur and not self._load(state))):
             return self._step_general(state, yaw_moment_demand, steer_angle, yaw_rate_error, fxd, fyd)
         (_, prepare, hessian, finish, advance, w, WBT, WB, N2T, vec, U, PRED, LO, UP, LOS, UPS, WU, PX, PICK,
-         OUT, _, plan, usual) = fast
+         OUT, _, plan, usual, _) = fast
         B = self.effectiveness(steer_angle)
         ext = self._ext
         try:
@@ -1070,9 +1070,12 @@ class BlendedAllocator:
     def moment_capacity(self, sign: float, steer_angle: float) -> float:
         """Largest |Mz| in direction `sign` the actuators' position limits give (no rate limit):
         the saturation the ESC's back-calculation unwinds against."""
-        eff = self.effectiveness(steer_angle)[2]
+        eff = self.effectiveness(steer_angle)
+        fast = self._bfast
+        if fast is not None and type(sign) is float and self._eff_t is not None and eff is self._eff:
+            return fast[23](fast[5], self._eff_t, sign)      # compiled: the same sum (test_perf_alloc5.py)
         return float(sum(max(sign * e * m.upper, sign * e * m.lower, 0.0)
-                         for e, m in zip(eff.tolist(), self.actuators)))
+                         for e, m in zip(eff[2].tolist(), self.actuators)))
 
     def _solve(self, B, wu, lo, up, mz, fx_dem, fy_dem):
         c = self.cfg
