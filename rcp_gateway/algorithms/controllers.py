@@ -399,8 +399,8 @@ class _EscBase:
             "intervention": 1.0 if self._active else 0.0, "allocation_iterations": float(iters),
             "turn_in_guard": 1.0 if turn_in else 0.0,
             "trigger": self._trigger,
+            **law.diagnostics,           # diag.update(law.diagnostics), without the call
         }
-        diag.update(law.diagnostics)
         if not commanding and not self._active:
             return command((0.0, 0.0, 0.0, 0.0), _PASSIVE, False, _NEUTRAL, 0.0, None,
                            MappingProxyType(diag))
@@ -640,6 +640,31 @@ class _Lagged:
         return q[2], q[3]
 
 
+def _lagged(lag: _Lagged, f_req: float, r_req: float, dt: float) -> tuple[float, float]:
+    """lag.update(f_req, r_req, dt) without the method call: the same operations in the same
+    order on the same list (tests/test_perf_ctrl5.py holds the two together)."""
+    q = lag.q
+    if q is None:
+        lag.q = [f_req, r_req, f_req, r_req]
+        return f_req, r_req
+    g = lag.g
+    tau = g.force_sensor_lag
+    if tau > 0:
+        k = dt / (tau + dt)
+        q0 = q[0] = q[0] + k * (f_req - q[0])
+        q1 = q[1] = q[1] + k * (r_req - q[1])
+    else:
+        q[0], q[1] = q0, q1 = f_req, r_req
+    tau = g.force_filter_time
+    if tau > 0:
+        k = dt / (tau + dt)
+        q2 = q[2] = q[2] + k * (q0 - q[2])
+        q3 = q[3] = q[3] + k * (q1 - q[3])
+        return q2, q3
+    q[2], q[3] = q0, q1
+    return q0, q1
+
+
 class _ForceMeasurement:
     """Axle lateral forces from the hub bearings (vehicle frame, filtered)."""
 
@@ -732,17 +757,32 @@ class LateralForceEsc(_EscBase):
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         g, v = self.gains, self.vehicle
         fm = self._forces
-        front, rear = fm.update(inputs, usable, delta, dt)
+        # fm.update(inputs, usable, delta, dt) written out (the same operations in the same order)
+        fy = inputs.lateral_force
+        fx = inputs.longitudinal_force if "longitudinal_force" in usable else (0.0,) * 4
+        fg = fm.g
+        cd, sd = math.cos(delta), math.sin(delta)
+        front = (fy[0] + fy[1]) * cd + (fx[0] + fx[1]) * sd
+        rear = fy[2] + fy[3]
+        if fm.front is None:
+            fm.front, fm.rear = front, rear
+        else:
+            tau = fg.force_filter_time
+            if tau > 0:
+                k = dt / (tau + dt)
+                fm.front = front = fm.front + k * (front - fm.front)
+                fm.rear = rear = fm.rear + k * (rear - fm.rear)
+            else:
+                fm.front, fm.rear = front, rear
         c = v.mass * vx * ref.yaw_rate_ref / v.wheelbase    # quasi_static_share(v, vx, ref)
         f_req, r_req = c * v.cg_to_rear_axle, c * v.cg_to_front_axle
-        fq, rq = self._required.update(f_req, r_req, dt)
+        fq, rq = _lagged(self._required, f_req, r_req, dt)
         ef, er = fq - front, rq - rear
         # Entry: only what the intended motion's own transient does not explain (see docs).
         f_exp, r_exp = self._model.update(self._ref.delta_lagged if g.expected_front_relaxation <= 0
                                           else delta, vx, dt)
-        fx_, rx_ = self._expected.update(f_exp, r_exp, dt)
+        fx_, rx_ = _lagged(self._expected, f_exp, r_exp, dt)
         gf, gr = fx_ - front, rx_ - rear
-        fg = fm.g
         band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
         exit_band = g.force_exit_fraction * band
         # The front's turn: the sign of its force (the direction the tyres turn the car).
@@ -775,8 +815,7 @@ class LateralForceEsc(_EscBase):
                 "front_force_unexplained": gf, "rear_force_unexplained": gr,
                 "force_entry_threshold": enter, "force_exit_threshold": exit_band,
                 "yaw_moment_force": moment}
-        return _tuple_new(Law, (moment, want, quiet, 2.0, front, band, fz, inputs.lateral_force,
-                                0.0, diag))
+        return _tuple_new(Law, (moment, want, quiet, 2.0, front, band, fz, fy, 0.0, diag))
 
 
 class CombinedEsc(_YawRateChannel):
@@ -814,7 +853,7 @@ class CombinedEsc(_YawRateChannel):
         r_ref, dr_ref = ref.yaw_rate_ref, ref.yaw_accel_ref
         f_req = (m * b * vx * r_ref + iz * dr_ref) / L
         r_req = (m * a * vx * r_ref - iz * dr_ref) / L
-        fq, rq = self._required.update(f_req, r_req, dt)
+        fq, rq = _lagged(self._required, f_req, r_req, dt)
         ef, er = fq - front, rq - rear
         fg = fm.g
         band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
@@ -831,12 +870,18 @@ class CombinedEsc(_YawRateChannel):
         f_quiet = abs(ef) < exit_band and abs(er) < exit_band
         fz = inputs.normal_force if "normal_force" in usable else None   # _hub_bounds
         fy = inputs.lateral_force
-        diag.update({"front_force": front, "rear_force": rear,
-                     "front_force_required": f_req, "rear_force_required": r_req,
-                     "front_force_error": ef, "rear_force_error": er,
-                     "tyre_yaw_moment": a * front - b * rear,
-                     "required_yaw_moment": a * f_req - b * r_req, "force_deadband": band,
-                     "yaw_moment_force": m_force, "yaw_moment_force_entry": m_enter})
+        # diag.update({...}) as one store each (the same keys, values and order, no second dict)
+        diag["front_force"] = front
+        diag["rear_force"] = rear
+        diag["front_force_required"] = f_req
+        diag["rear_force_required"] = r_req
+        diag["front_force_error"] = ef
+        diag["rear_force_error"] = er
+        diag["tyre_yaw_moment"] = a * front - b * rear
+        diag["required_yaw_moment"] = a * f_req - b * r_req
+        diag["force_deadband"] = band
+        diag["yaw_moment_force"] = m_force
+        diag["yaw_moment_force_entry"] = m_enter
         return _tuple_new(Law, (m_yaw + m_force + self._integral, y_enter or f_enter,
                                 y_quiet and f_quiet, 1.0 if y_enter else 2.0, inputs.yaw_rate,
                                 g.error_base, fz, fy, e, diag))

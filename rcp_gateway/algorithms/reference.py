@@ -316,11 +316,22 @@ class ForceReference:
             self.reset()
             return 0.0, 0.0
         m, iz, a, b = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle
-        key = (vx, self.cfg, v, self.front_limit, self.rear_limit, self.steer_scale)
         kept = self._kept
-        if kept is None or kept[0] != key:
+        if kept is not None:
+            # kept[0] != (vx, cfg, v, limits, steer_scale), the tuples' comparison written out:
+            # each element the same object or equal (in this order), without building the key
+            k_vx, k_cfg, k_v, k_fl, k_rl, k_ss = kept[0]
+            cfg, fl, rl, ss = self.cfg, self.front_limit, self.rear_limit, self.steer_scale
+            if ((k_vx is vx or k_vx == vx) and (k_cfg is cfg or k_cfg == cfg)
+                    and (k_v is v or k_v == v) and (k_fl is fl or k_fl == fl)
+                    and (k_rl is rl or k_rl == rl) and (k_ss is ss or k_ss == ss)):
+                scale, ff_max, fr_max, rear_linear = kept[1]
+            else:
+                kept = None
+        if kept is None:
+            key = (vx, self.cfg, v, self.front_limit, self.rear_limit, self.steer_scale)
             kept = self._kept = (key, self._terms(vx))
-        scale, ff_max, fr_max, rear_linear = kept[1]
+            scale, ff_max, fr_max, rear_linear = kept[1]
         vy, r = self._vy, self._r
         af = delta * scale - (vy + a * r) / vx
         ar = -(vy - b * r) / vx
