@@ -451,29 +451,41 @@ class Gateway:
                                  and INPUT_FAULTS[f].status_bit in (IMPLAUSIBLE_BIT, INCONSISTENT_BIT))
             return passive_command(implausible[0] if implausible else command.fault or sorted(stale)[0])
         # (loops, not all() over a generator: the same tests in the same order, every cycle;
-        # a 4-tuple's written out, the same tests in the same order)
+        # a 4-tuple's written out, the same tests in the same order). What the frames cannot
+        # carry is invalid too, and must not raise out of the cycle when they are built: not
+        # four wheels, a value that is not a number, a yaw moment that is not a number or NaN.
         pmax, isfinite = self.max_pressure_bar, math.isfinite
-        tp = command.target_pressure_bar
-        if tp.__class__ is tuple and len(tp) == 4:
-            p0, p1, p2, p3 = tp
-            if not (isfinite(p0) and 0.0 <= p0 <= pmax and isfinite(p1) and 0.0 <= p1 <= pmax
-                    and isfinite(p2) and 0.0 <= p2 <= pmax and isfinite(p3) and 0.0 <= p3 <= pmax):
-                return passive_command("controller_output_invalid")
-        else:
-            for p in tp:
-                if not (isfinite(p) and 0.0 <= p <= pmax):
+        try:
+            tp = command.target_pressure_bar
+            if tp.__class__ is tuple and len(tp) == 4:
+                p0, p1, p2, p3 = tp
+                if not (isfinite(p0) and 0.0 <= p0 <= pmax and isfinite(p1) and 0.0 <= p1 <= pmax
+                        and isfinite(p2) and 0.0 <= p2 <= pmax and isfinite(p3) and 0.0 <= p3 <= pmax):
                     return passive_command("controller_output_invalid")
-        tmax = self.max_motor_torque
-        mt = command.motor_torque
-        if mt.__class__ is tuple and len(mt) == 4:
-            t0, t1, t2, t3 = mt
-            if not (isfinite(t0) and -tmax <= t0 <= tmax and isfinite(t1) and -tmax <= t1 <= tmax
-                    and isfinite(t2) and -tmax <= t2 <= tmax and isfinite(t3) and -tmax <= t3 <= tmax):
-                return passive_command("controller_output_invalid")   # also: torque on a car without machines
-        else:
-            for t in mt:
-                if not (isfinite(t) and -tmax <= t <= tmax):
+            else:
+                if len(tp) != 4:
+                    return passive_command("controller_output_invalid")
+                for p in tp:
+                    if not (isfinite(p) and 0.0 <= p <= pmax):
+                        return passive_command("controller_output_invalid")
+            tmax = self.max_motor_torque
+            mt = command.motor_torque
+            if mt.__class__ is tuple and len(mt) == 4:
+                t0, t1, t2, t3 = mt
+                if not (isfinite(t0) and -tmax <= t0 <= tmax and isfinite(t1) and -tmax <= t1 <= tmax
+                        and isfinite(t2) and -tmax <= t2 <= tmax and isfinite(t3) and -tmax <= t3 <= tmax):
                     return passive_command("controller_output_invalid")   # also: torque on a car without machines
+            else:
+                if len(mt) != 4:
+                    return passive_command("controller_output_invalid")
+                for t in mt:
+                    if not (isfinite(t) and -tmax <= t <= tmax):
+                        return passive_command("controller_output_invalid")   # also: torque on a car without machines
+            ym = command.yaw_moment_demand     # (clamped to the status frame's range when sent)
+            if not (ym.__class__ is float or isinstance(ym, (int, float))) or ym != ym:
+                return passive_command("controller_output_invalid")
+        except (TypeError, ValueError, OverflowError):
+            return passive_command("controller_output_invalid")
         return command
 
     def _command_message(self, command: EscCommand, now: float) -> can.Message:
