@@ -262,9 +262,22 @@ class SensorFault:
             raise ValueError(f"sensor fault window [{self.start}, {self.end}) s must be 0 <= start < end")
 
     def __str__(self) -> str:
-        v = "" if self.value is None else f":{self.value:g}"
-        end = "" if self.end == math.inf else f"-{self.end:g}"
-        return f"{self.kind}:{self.signal}{v}@{self.start:g}{end}"
+        """The spec this fault parses from (parse_sensor_fault(str(f)) == f, every float exactly)."""
+        v = "" if self.value is None else f":{_spec_number(self.value)}"
+        end = "" if self.end == math.inf else f"-{_spec_number(self.end, True)}"
+        return f"{self.kind}:{self.signal}{v}@{_spec_number(self.start, True)}{end}"
+
+
+def _spec_number(x: float, window: bool = False) -> str:
+    """`:g` where it parses back to the same float, else repr; in the window (T0-T1) without an
+    exponent and -0.0 as 0 (rcp_gateway.wire.faults.spec_number, which sim_plant does not import)."""
+    s = f"{x:g}"
+    if repr(float(s)) != repr(x):
+        s = repr(x)
+    if window and ("e" in s or s.startswith("-")):
+        from decimal import Decimal
+        s = "0" if x == 0.0 else format(Decimal(s), "f")
+    return s
 
 
 def parse_sensor_fault(spec: str) -> SensorFault:

@@ -79,7 +79,9 @@ def test_inputs_a_json_cannot_hold_are_named():
     changed = car.replace(tyre={"friction": 0.5})
     assert isinstance(changed, VehicleParams)
     assert run_inputs(MANEUVER, changed, 200.0)["not_recorded"][0].startswith("vehicle")
-    odd = Fault("delay", ids=frozenset({0x0D0}), delay=0.0123456789, start=1.0)   # :g spec loses digits
+    exact = Fault("delay", ids=frozenset({0x0D0}), delay=0.0123456789, start=1.0)   # str() keeps every digit
+    assert "not_recorded" not in run_inputs(MANEUVER, "suv-thesis", 200.0, faults=(exact,))
+    odd = Fault("drop", ids=frozenset({0x0D0}), delay=0.5, start=1.0)   # a field its kind has no spec for
     got = run_inputs(make_maneuver(MANEUVER), "suv-thesis", 200.0, faults=(odd,))
     assert got["faults"] == [str(odd)]
     assert [n.split(" ")[0] for n in got["not_recorded"]] == ["faults[0]", "maneuver"]

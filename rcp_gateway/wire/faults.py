@@ -36,6 +36,7 @@ import re
 import time
 from collections import deque
 from dataclasses import dataclass
+from decimal import Decimal
 from typing import Callable, Iterable, Sequence
 
 import can
@@ -101,22 +102,36 @@ class Fault:
                 and (self.ids is None or msg.arbitration_id in self.ids))
 
     def __str__(self) -> str:
-        """The spec this fault parses from (round trip: parse_fault(str(f)) == f)."""
+        """The spec this fault parses from (round trip: parse_fault(str(f)) == f, every float
+        exactly: `spec_number`)."""
         ids = "*" if self.ids is None else ",".join(f"0x{i:03X}" for i in sorted(self.ids))
         params = []
         if self.probability != 1.0:
-            params.append(f"p={self.probability:g}")
+            params.append(f"p={spec_number(self.probability)}")
         if self.kind == "delay":
-            params.append(f"{self.delay:g}s")
+            params.append(f"{spec_number(self.delay)}s")
         if self.kind == "corrupt":
             params.append({"bits": f"bits={self.bits}", "bit": f"bit={self.bit}", "dlc": "dlc"}[self.corrupt])
         if self.kind == "flood":
-            params.append(f"{self.rate:g}/s")
+            params.append(f"{spec_number(self.rate)}/s")
             if self.data != bytes(8):
                 params.append(f"data={self.data.hex()}")
         window = "" if (self.start, self.end) == (0.0, math.inf) else \
-            f"@{self.start:g}" + ("" if self.end == math.inf else f"-{self.end:g}")
+            f"@{spec_number(self.start, True)}" + ("" if self.end == math.inf else f"-{spec_number(self.end, True)}")
         return ":".join([self.kind, ids, *params]) + window
+
+
+def spec_number(x: float, window: bool = False) -> str:
+    """x as a fault spec writes it: `:g` (2, 2.5, 0.015) where that parses back to the same
+    float, else the shortest that does (repr: 0.08726646259971647, 0.0123456789); in a window
+    (window=True: T0-T1, where "-" separates) without an exponent (1e-05 -> 0.00001) and
+    -0.0 as 0."""
+    s = f"{x:g}"
+    if repr(float(s)) != repr(x):
+        s = repr(x)
+    if window and ("e" in s or s.startswith("-")):
+        s = "0" if x == 0.0 else format(Decimal(s), "f")
+    return s
 
 
 def _seconds(text: str) -> float:
