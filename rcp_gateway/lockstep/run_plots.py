@@ -55,11 +55,13 @@ class Style:
 
 
 def run_title(maneuver: str, maneuver_params: dict | None, seed, vehicle: str | None,
-              vehicle_recorded: bool = True) -> str:
+              vehicle_recorded: bool = True, inputs: Mapping | None = None) -> str:
     """`Sine with Dwell: amplitude 270 deg, 80 km/h, mu 1 (vehicle file), seed 0, vehicle suv-thesis`.
 
     Speed and friction are the maneuver's as built from its parameters (the defaults where the
-    JSON gives none), the friction the vehicle file's where the maneuver sets none."""
+    JSON gives none), the friction the vehicle file's where the maneuver sets none. inputs (a
+    run JSON, or RunResult.inputs): a gateway rate other than the default 200 Hz and the faults
+    and sensor faults, if any, are named too (`gateway 100 Hz, faults drop:0x0D0@1-1.2`)."""
     from sim_plant.maneuvers import make_maneuver
     from sim_plant.params import load_vehicle
     params = dict(maneuver_params or {})
@@ -92,6 +94,13 @@ def run_title(maneuver: str, maneuver_params: dict | None, seed, vehicle: str | 
               if k not in ("factor", "delta_03g_deg", "capped")]
     parts.append(f"seed {seed}")
     parts.append(f"vehicle {veh}" + ("" if vehicle_recorded else " (assumed: not in the JSON)"))
+    inputs = inputs or {}
+    rate = inputs.get("rate_hz")
+    if rate is not None and float(rate) != 200.0:       # lockstep.simulate.DEFAULT_RATE_HZ
+        parts.append(f"gateway {readable(float(rate))} Hz")
+    for key, label in (("faults", "faults"), ("sensor_faults", "sensor faults")):
+        if inputs.get(key):
+            parts.append(f"{label} " + " ".join(str(f) for f in inputs[key]))
     name = {"sine-with-dwell": "Sine with Dwell"}.get(maneuver, maneuver)
     return f"{name}: " + ", ".join(parts)
 

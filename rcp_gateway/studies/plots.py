@@ -209,7 +209,7 @@ def run_figure(run: dict, result=None):
     from rcp_gateway.lockstep.run_plots import run_title, runs_figure
     res = result if result is not None else rerun(run)
     title = run_title(run["maneuver"], run.get("maneuver_params"), run.get("seed", 0), run.get("vehicle"),
-                      vehicle_recorded="vehicle" in run)
+                      vehicle_recorded="vehicle" in run, inputs=run)
     return runs_figure({run["algorithm"]: res}, title + "; re-run of the JSON's inputs")
 
 

@@ -207,7 +207,7 @@ class _Interactive:
 
 def _run_page(data: dict, interactive: _Interactive | None = None) -> list[str]:
     from rcp_gateway.lockstep.run_plots import run_title
-    parts = [f"<p>{html.escape(run_title(data['maneuver'], data.get('maneuver_params'), data.get('seed', 0), data.get('vehicle'), vehicle_recorded='vehicle' in data))}; "
+    parts = [f"<p>{html.escape(run_title(data['maneuver'], data.get('maneuver_params'), data.get('seed', 0), data.get('vehicle'), vehicle_recorded='vehicle' in data, inputs=data))}; "
              f"algorithm <b>{html.escape(data['algorithm'])}</b>"
              + (f", shadows {html.escape(', '.join(data['shadows']))}" if data.get("shadows") else "") + "</p>"]
     parts.append(_kv(_run_rows(data)))
@@ -224,7 +224,7 @@ def _run_page(data: dict, interactive: _Interactive | None = None) -> list[str]:
          **{f"{n} (shadow)": v.get("episodes") or [] for n, v in sh.items()}}))
     if interactive is not None:
         title = run_title(data["maneuver"], data.get("maneuver_params"), data.get("seed", 0), data.get("vehicle"),
-                          vehicle_recorded="vehicle" in data) + "; re-run of the JSON's inputs"
+                          vehicle_recorded="vehicle" in data, inputs=data) + "; re-run of the JSON's inputs"
         parts.append("<h2>time histories</h2>" + interactive.figure({data["algorithm"]: plots.rerun(data)}, title))
     else:
         parts.append("<h2>time histories</h2>" + _png(plots.plot_run, data))
@@ -244,9 +244,12 @@ def _demo_page(data: dict, interactive: _Interactive | None = None) -> list[str]
         runs = {n: block[n] for n in order if n != "amplitude"}
         amp = block["amplitude"]
         first = next(iter(runs.values()))
+        # the runs' recorded vehicle (demo runs one vehicle); a demo.json written before simulate
+        # recorded it: the default, and the title says it is assumed
+        title = run_title("sine-with-dwell", {"amplitude_deg": amp["amplitude_deg"]}, first.get("seed", 0),
+                          first.get("vehicle"), vehicle_recorded="vehicle" in first, inputs=first)
         parts.append(f"<h2>Sine with Dwell {html.escape(describe_amplitude(amp))}</h2><p>"
-                     + html.escape(run_title("sine-with-dwell", {"amplitude_deg": amp["amplitude_deg"]},
-                                             first.get("seed", 0), None, vehicle_recorded=False)) + "</p>")
+                     + html.escape(title) + "</p>")
         per = {n: _rows(SimpleNamespace(to_dict=lambda r=r: r)) for n, r in runs.items()}
         head = "<tr><th>quantity</th>" + "".join(f"<th>{html.escape(n)}</th><th>thesis</th>" for n in runs) + "</tr>"
         body = ""
@@ -259,14 +262,12 @@ def _demo_page(data: dict, interactive: _Interactive | None = None) -> list[str]
         parts.append("<h3>interventions</h3>" + _episodes_table(
             {n: r.get("intervention_episodes") or [] for n, r in runs.items() if n != "none"}))
         try:
-            from rcp_gateway.lockstep.simulate import simulate
-            results = {n: simulate("sine-with-dwell", n, seed=r.get("seed", 0),
-                                   maneuver_params={"amplitude_deg": amp["amplitude_deg"]}) for n, r in runs.items()}
+            from rcp_gateway.lockstep.simulate import rerun
+            results = {n: rerun(r) for n, r in runs.items()}    # each run's recorded inputs
         except ValueError as err:      # an algorithm this install does not have (a plugin)
             parts.append(f"<p>no plot: {html.escape(str(err))}</p>")
             continue
-        title = run_title("sine-with-dwell", {"amplitude_deg": amp["amplitude_deg"]}, first.get("seed", 0), None,
-                          vehicle_recorded=False) + "; re-run of the JSON's inputs"
+        title += "; re-run of the JSON's inputs"
         if interactive is not None:
             parts.append(interactive.figure(results, title))
         else:
