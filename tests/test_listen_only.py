@@ -9,6 +9,7 @@ import threading
 import time
 
 import can
+import can.interfaces.virtual as can_virtual
 import pytest
 
 from rcp_gateway.maps import map_path
@@ -34,6 +35,10 @@ def _player(channel: str, path, delay: float, sent: list, seen: list):
     def run():
         tx = can.Bus(interface="virtual", channel=channel)
         rx = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        # `delay` after the gateway opened its bus (its start-up can take longer than the delay)
+        deadline = time.monotonic() + 60
+        while len(can_virtual.channels.get(channel, ())) < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
         time.sleep(delay)
         t0, m0 = time.monotonic(), msgs[0].timestamp
         for m in msgs:

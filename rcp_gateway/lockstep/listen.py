@@ -11,8 +11,15 @@ shadow_results), so the table and the JSON are those of `rcp-gateway compare`, w
 Counting window. Offline, the first cycle is at the first frame and the last at the last
 frame. Live, the loop runs before the car's first frame arrives and after its last one (until
 --duration, SIGINT or --idle-exit); those cycles say nothing about the car. So coverage and
-safe-state time are counted from the cycle before the one that received the first frame to the
-last cycle that received one (snapshots of the gateway's counters), as offline.
+safe-state time are counted up to the last cycle that received a frame, and from the end of
+the wait for the car's first complete set of inputs (runtime.coverage.InputWait, as
+`rcp-gateway run`: every frame the source expects received once; its ECUs do not all start
+sending in the same cycle): those cycles are not counted at all, neither as cycles nor as
+missing inputs; the JSON's "input_wait" says how long it was. A gap after that counts as
+missing, as everywhere. If no complete set ever arrives, the window starts at the cycle
+before the one that received the first frame, and the frames that never came count as
+missing (input_wait "complete": false). Offline, compare counts from the first frame (a
+log starts where it starts): a live count leaves out those first cycles.
 
 What real time changes against an offline compare of the same frames (docs/signal-maps.md):
 the cycle grid is not aligned to the frames (a frame lands in the cycle after its arrival,
@@ -29,6 +36,7 @@ import time
 from collections import Counter
 
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
+from rcp_gateway.runtime.coverage import InputWait
 from rcp_gateway.runtime.gateway import Gateway
 from rcp_gateway.runtime.realtime import run_realtime
 from rcp_gateway.lockstep.compare import CountingSource, LogComparison, shadow_results, shadow_setup, summarize
@@ -37,7 +45,9 @@ from rcp_gateway.wire.bus import BusConfig
 
 
 class _Window:
-    """The gateway's counters at the start and at the end of the car's traffic."""
+    """The gateway's counters at the start and at the end of the car's traffic, and the wait
+    for its first complete set of inputs (`wait`, which the gateway carries as `input_wait` so
+    that its status lines leave it out too)."""
 
     def __init__(self):
         self.start = None          # (cycles, {name: Counter}) just before the first frame's cycle
@@ -46,12 +56,15 @@ class _Window:
         self._frames = 0
         self.first_t = self.last_t = None
         self.last_frame_wall = None
+        self.wait = InputWait()
 
     @staticmethod
     def _snap(gw: Gateway):
         return gw.counters.cycles, {n: Counter(c) for n, c in gw.fault_cycles.items()}
 
     def __call__(self, gw: Gateway) -> None:
+        gw.input_wait = self.wait
+        self.wait.observe(gw)
         n = gw.counters.frames_received
         if n != self._frames:
             self._frames = n
@@ -66,6 +79,9 @@ class _Window:
         if self.start is None:
             return 0, {n: Counter() for n in gw.fault_cycles}
         (c0, f0), (c1, f1) = self.start, self.end
+        if self.wait.complete and self.wait.cycles > c0:
+            # from the end of the wait: its last cycle's counters (InputWait), not the first frame's
+            c0, f0 = self.wait.cycles, {n: Counter(c) for n, c in self.wait.fault_cycles.items()}
         return c1 - c0, {n: f1[n] - f0.get(n, Counter()) for n in f1}
 
 
@@ -126,4 +142,7 @@ def listen_only(bus_config: BusConfig, algorithms, *, source: InputSource | None
     timing["frames_sent"] = gw.counters.frames_sent       # 0: listen-only
     data["timing"] = timing
     data["listen_only"] = True
+    data["input_wait"] = window.wait.to_dict()
+    if out is not None and (window.wait.cycles or not window.wait.complete):
+        print(f"coverage: {window.wait.describe()}", file=out, flush=True)
     return data
