@@ -118,7 +118,8 @@ def plot_runs(results: dict, path: Path, title: str | None = None) -> Path:
     if title is None:
         r = next(iter(results.values()))
         vehicle = r.inputs.get("vehicle")
-        title = run_title(r.maneuver, r.maneuver_params, r.seed, vehicle, vehicle_recorded=vehicle is not None)
+        title = run_title(r.maneuver, r.maneuver_params, r.seed, vehicle, vehicle_recorded=vehicle is not None,
+                          inputs=r.inputs)
     return _plot(results, path, title)
 
 

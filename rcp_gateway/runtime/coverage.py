@@ -95,9 +95,9 @@ class InputWait:
         """'waited 1.23 s (246 cycles) for the first inputs, not counted as missing' (or: none came)."""
         if not self.complete:
             return (f"no complete set of inputs in {self.waited_s:.2f} s ({self.cycles} cycles): "
-                    f"the plant never sent every frame")
+                    f"the plant or the car never sent every frame")
         return (f"waited {self.waited_s:.2f} s ({self.cycles} cycles) for the first inputs "
-                f"(the plant not yet sending): not counted as missing")
+                f"(the plant or the car not yet sending them all): not counted as missing")
 
 
 def gateway_coverage(gateway, wait: InputWait | None = None) -> dict[str, dict]:
@@ -105,7 +105,7 @@ def gateway_coverage(gateway, wait: InputWait | None = None) -> dict[str, dict]:
     gateway's `input_wait`, set by `rcp-gateway run`): the cycles before the first complete set
     of inputs are left out (InputWait); without one every cycle counts (lockstep, compare)."""
     if wait is None:
-        wait = getattr(gateway, "input_wait", None)
+        wait = getattr(gateway, "input_wait", None)   # (getattr: any object with interventions)
     cycles, period = gateway.counters.cycles, gateway.config.period
     out = {}
     for name in gateway.interventions:

@@ -292,6 +292,9 @@ class Gateway:
         self.bus_down_reason: str | None = None
         self._probe = False
         self.realtime: str | None = None   # what the real-time process set-up did (runtime.realtime)
+        # the wait for the first complete set of inputs (runtime.coverage.InputWait), set by a live
+        # run (`rcp-gateway run`, also --listen-only) so that coverage leaves it out; None: none
+        self.input_wait = None
         # a bus that hands our own frames back (udp_multicast): what we sent, to know the echoes
         self._sent_frames: SentFrames | None = SentFrames() if echoes_own_frames(bus) else None
         self.own_echoes = 0                # our own frames received back (not another node's)
