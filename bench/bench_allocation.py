@@ -3,10 +3,12 @@
     cd /work/main && /tmp/venv/bin/python bench/bench_allocation.py
 
 Prints median / p99 of ControlAllocator.allocate() (the whole call: effectiveness, bounds,
-Hessian update, osqp solve, clipping), of the osqp solve alone and of BlendedAllocator.step()
+Hessian update, osqp solve, clipping), of the osqp solve alone (through osqp's public Python
+`OSQP.solve()`, which builds a results namespace each call, and through the compiled solver's own
+`solve()`, the call allocate() makes) and of BlendedAllocator.step()
 on the suv-in-wheel-motors car (brakes + machines), next to a baseline of a
 tiny numpy operation (a 3x4 @ 4 product) measured in the same run, so the figures can be
-compared across machines. Target: allocate() median under 100 us.
+compared across machines. Target (issue 14): allocate() median <= 25 us.
 """
 from __future__ import annotations
 
@@ -79,6 +81,14 @@ def measure(n: int = 20000, seed: int = 0) -> dict:
                 solver.solve(raise_error=False)
                 solves.append(time.perf_counter() - t0)
             out["osqp_median_us"], out["osqp_p99_us"] = _stats(solves)
+            ext = alloc._ext    # osqp's compiled solver: what allocate() itself calls
+            if ext is not None:
+                solves = []
+                for _ in range(n // 4):
+                    t0 = time.perf_counter()
+                    ext.solve()
+                    solves.append(time.perf_counter() - t0)
+                out["osqp_ext_median_us"], out["osqp_ext_p99_us"] = _stats(solves)
     # BlendedAllocator.step() (brakes + in-wheel machines, 8 actuators) on the car that has them,
     # the same demands and angles, a quarter as many steps (each is several times longer)
     blend = BlendedAllocator(ControllerVehicleParams.from_toml(MOTOR_CAR), None, dt)
@@ -108,6 +118,8 @@ def main(n: int = 20000, seed: int = 0) -> None:
                  if method == "qp" else ""))
         if method == "qp":
             print(f"osqp solve() alone     median {r['osqp_median_us']:7.1f} us   p99 {r['osqp_p99_us']:7.1f} us")
+            if "osqp_ext_median_us" in r:
+                print(f"osqp compiled solve()  median {r['osqp_ext_median_us']:7.1f} us   p99 {r['osqp_ext_p99_us']:7.1f} us")
     print(f"blended step() [suv-in-wheel-motors] median {r['blend_median_us']:7.1f} us   p99 {r['blend_p99_us']:7.1f} us")
     print(f"baseline numpy 3x4 @ 4 median {r['baseline_median_us']:7.1f} us   p99 {r['baseline_p99_us']:7.1f} us")
 

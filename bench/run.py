@@ -112,6 +112,9 @@ def run(sizes: dict, progress=print) -> tuple[list[dict], dict]:
                        ("osqp solve() median", "osqp_median_us"), ("allocate() rule median", "rule_median_us")):
         base = al["baseline_p99_us"] if key.endswith("p99_us") else al["baseline_median_us"]
         row("allocation", label, al[key], "us", base, "numpy 3x4 @ 4")
+    if "osqp_ext_median_us" in al:   # the call allocate() makes (the row above: osqp's Python wrapper)
+        row("allocation", "osqp compiled solve() median", al["osqp_ext_median_us"], "us",
+            al["baseline_median_us"], "numpy 3x4 @ 4")
     row("allocation", "allocate() qp median", al["qp_median_us"], "us", 5000.0, "5 ms period (200 Hz)")
     row("allocation", "blended step() median (in-wheel motors)", al["blend_median_us"], "us",
         al["baseline_median_us"], "numpy 3x4 @ 4")
