@@ -29,12 +29,18 @@ def bits(x):
     return struct.pack("<d", x) if isinstance(x, float) else x
 
 
-def deep(x):
-    """Every float by its bits, tuples/lists/dicts element by element (keys in their order)."""
+def deep(x, nan_bits=True):
+    """Every float by its bits, tuples/lists/dicts element by element (keys in their order).
+    nan_bits=False: a NaN is a NaN whatever its sign and payload. (CPython itself does not keep
+    those: which of two NaN operands an addition propagates differs between its generic and its
+    specialised float operations, so one Python function gives -nan on its first calls and +nan
+    once specialised; tests/test_perf_ctrl5.py's force reference test shows it.)"""
     if isinstance(x, dict) or hasattr(x, "items"):
-        return [(k, deep(v)) for k, v in x.items()]
+        return [(k, deep(v, nan_bits)) for k, v in x.items()]
     if isinstance(x, (tuple, list)):
-        return (type(x).__name__, [deep(v) for v in x])
+        return (type(x).__name__, [deep(v, nan_bits) for v in x])
+    if not nan_bits and isinstance(x, float) and x != x:
+        return (type(x).__name__, "nan")
     return (type(x).__name__, bits(x))
 
 
@@ -279,11 +285,12 @@ def test_force_reference_keeps_its_terms_as_the_key_tuple_did(vehicle):
             b = old.update(delta, vx, 0.005)
         except ArithmeticError as err:
             b = ("raises", type(err))
-        assert deep(a) == deep(b), i
-        assert deep((fast._vy, fast._r, fast._af, fast._ar)) == deep((old._vy, old._r, old._af, old._ar))
+        assert deep(a, False) == deep(b, False), i        # (a NaN's bits: see deep())
+        assert deep((fast._vy, fast._r, fast._af, fast._ar), False) == \
+            deep((old._vy, old._r, old._af, old._ar), False)
         assert (fast._kept is None) == (old._kept is None)
         if fast._kept is not None:
-            assert deep(fast._kept[1]) == deep(old._kept[1])
+            assert deep(fast._kept[1], False) == deep(old._kept[1], False)
             assert all(x is y for x, y in zip(fast._kept[0], old._kept[0]))
 
 
@@ -359,3 +366,15 @@ def test_the_compiled_capacity_leaves_odd_constants_to_the_general_code(vehicle)
     ctrl.allocator.p_max = int(vehicle.max_pressure_bar)
     assert deep(outcome(ctrl, *args)) == deep(general_capacity(ctrl, *args))
     assert ctrl._capacity_kept[1] is None
+
+
+def test_a_nan_capacity_is_the_general_codes(vehicle):
+    """A NaN p_max makes the capacity NaN: its sign and payload are left to the general code."""
+    from rcp_gateway.wire.codec import SteerState
+    ctrl = make_controller("lateral-force", vehicle)
+    ctrl.allocator.p_max = math.nan
+    args = (1.0, 0.05, SteerState.UNDERSTEER, (5000.0,) * 4, (100.0,) * 4)
+    assert C._capacity_fast(ctrl, *args) is None
+    assert math.isnan(outcome(ctrl, *args))
+    ctrl.allocator.p_max = 150.0
+    assert C._capacity_fast(ctrl, *args) == general_capacity(ctrl, *args) > 0.0

@@ -565,8 +565,11 @@ def _capacity_fast(ctrl, sign: float, delta: float, steer_state, fz, fy):
                     and y3.__class__ is float):
                 return None
             flags |= 2
-    return kernel(sign, math.cos(delta), math.sin(delta), flags, z0, z1, z2, z3, y0, y1, y2, y3,
-                  consts)
+    cap = kernel(sign, math.cos(delta), math.sin(delta), flags, z0, z1, z2, z3, y0, y1, y2, y3,
+                 consts)
+    # a NaN (a NaN p_max): the general code decides its sign and payload (which of two NaN
+    # operands propagates is the compiler's choice, not the IEEE standard's)
+    return cap if cap == cap else None
 
 
 def _clamp4(pressure, pmax: float) -> tuple[float, float, float, float]:
