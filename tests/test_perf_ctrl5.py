@@ -1,10 +1,10 @@
 """The controllers' fast paths of issue 14's fifth round against the code they replace, bit for bit:
 
-- _lagged(lag, ...) against _Lagged.update (the same list, the same returns);
-- LateralForceEsc._law with the force measurement and both lags written out, and CombinedEsc._law
-  with its diagnostics stored one by one, against the laws as they read before (copied below:
-  _ForceMeasurement.update, _Lagged.update, diag.update({...})), over replays with gains that
-  take the other branches (no filter, no lag, no relaxation, exit on expected);
+- _Lagged.update and _ForceMeasurement.update (their values kept in locals) against the methods
+  as they read before (copied below: the same list, the same returns);
+- LateralForceEsc._law and CombinedEsc._law (diagnostics stored one by one) against the laws as
+  they read before, with the old methods above, over replays with gains that take the other
+  branches (no filter, no lag, no relaxation, exit on expected);
 - the step's diagnostics merged in the dict display (**law.diagnostics) against diag.update;
 - ForceReference's kept terms compared element by element, against the key tuple's != (equal
   but not identical configs and limits, NaN speeds).
@@ -49,11 +49,52 @@ def vehicle():
     return ControllerVehicleParams.from_toml()
 
 
-# -- _lagged ------------------------------------------------------------------------------------
+# -- the two filters as they read before -----------------------------------------------------
+
+def old_lagged_update(self, f_req, r_req, dt):
+    g, q = self.g, self.q
+    if q is None:
+        self.q = q = [f_req, r_req, f_req, r_req]
+    else:
+        tau = g.force_sensor_lag
+        if tau > 0:
+            k = dt / (tau + dt)
+            q[0] = q[0] + k * (f_req - q[0])
+            q[1] = q[1] + k * (r_req - q[1])
+        else:
+            q[0], q[1] = f_req, r_req
+        tau = g.force_filter_time
+        if tau > 0:
+            k = dt / (tau + dt)
+            q[2] = q[2] + k * (q[0] - q[2])
+            q[3] = q[3] + k * (q[1] - q[3])
+        else:
+            q[2], q[3] = q[0], q[1]
+    return q[2], q[3]
+
+
+def old_force_measurement_update(self, inputs, usable, delta, dt):
+    fy = inputs.lateral_force
+    fx = inputs.longitudinal_force if "longitudinal_force" in usable else (0.0,) * 4
+    c, s = math.cos(delta), math.sin(delta)
+    front = (fy[0] + fy[1]) * c + (fx[0] + fx[1]) * s
+    rear = fy[2] + fy[3]
+    if self.front is None:
+        self.front, self.rear = front, rear
+    else:
+        tau = self.g.force_filter_time
+        if tau > 0:
+            k = dt / (tau + dt)
+            self.front = self.front + k * (front - self.front)
+            self.rear = self.rear + k * (rear - self.rear)
+        else:
+            self.front, self.rear = front, rear
+    return self.front, self.rear
+
 
 @pytest.mark.parametrize("lag", [0.010, 0.0, -0.01, 1e-9])
 @pytest.mark.parametrize("filt", [0.010, 0.0, -0.5])
-def test_lagged_is_the_method(lag, filt):
+def test_lagged_is_the_old_method(lag, filt):
     rnd = random.Random(repr((lag, filt)))
     g = dataclasses.replace(C.ForceGains(), force_sensor_lag=lag, force_filter_time=filt)
     fast, ref = C._Lagged(g), C._Lagged(g)
@@ -63,9 +104,14 @@ def test_lagged_is_the_method(lag, filt):
         f = rnd.choice([0.0, -0.0, math.nan, math.inf, rnd.uniform(-9e3, 9e3)])
         r = rnd.uniform(-9e3, 9e3)
         dt = rnd.choice([0.005, 0.001, 0.0049])
-        a, b = C._lagged(fast, f, r, dt), ref.update(f, r, dt)
+        a, b = fast.update(f, r, dt), old_lagged_update(ref, f, r, dt)
         assert deep(a) == deep(b)
         assert deep(fast.q) == deep(ref.q)
+
+
+def _old_filters(monkeypatch):
+    monkeypatch.setattr(C._Lagged, "update", old_lagged_update)
+    monkeypatch.setattr(C._ForceMeasurement, "update", old_force_measurement_update)
 
 
 # -- the laws as they read before -------------------------------------------------------------
@@ -186,6 +232,7 @@ def test_the_lateral_force_law_is_the_old_one(vehicle, opts, monkeypatch):
     fast = replay(make_controller("lateral-force", vehicle, **opts), seq)
     assert any(c[1][2][1] for c in fast[:600])                                # it intervenes
     monkeypatch.setattr(C.LateralForceEsc, "_law", old_lateral_force_law)
+    _old_filters(monkeypatch)
     assert replay(make_controller("lateral-force", vehicle, **opts), seq) == fast
 
 
@@ -195,6 +242,7 @@ def test_the_combined_law_is_the_old_one(vehicle, opts, monkeypatch):
     fast = replay(make_controller("combined", vehicle, **opts), seq)
     assert any(c[1][2][1] for c in fast[:600])                                # it intervenes
     monkeypatch.setattr(C.CombinedEsc, "_law", old_combined_law)
+    _old_filters(monkeypatch)
     assert replay(make_controller("combined", vehicle, **opts), seq) == fast
 
 

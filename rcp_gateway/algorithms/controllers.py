@@ -747,51 +747,28 @@ class _Lagged:
         self.q = None
 
     def update(self, f_req: float, r_req: float, dt: float) -> tuple[float, float]:
-        g, q = self.g, self.q
+        q = self.q
         if q is None:
-            self.q = q = [f_req, r_req, f_req, r_req]
+            self.q = [f_req, r_req, f_req, r_req]
+            return f_req, r_req
+        # _first_order written out: its gain dt / (tau + dt) once per lag (the same value); the
+        # new values kept in locals as well as in q (what the two stages and the return read)
+        g = self.g
+        tau = g.force_sensor_lag
+        if tau > 0:
+            k = dt / (tau + dt)
+            q0 = q[0] = q[0] + k * (f_req - q[0])
+            q1 = q[1] = q[1] + k * (r_req - q[1])
         else:
-            # _first_order written out: its gain dt / (tau + dt) once per lag (the same value)
-            tau = g.force_sensor_lag
-            if tau > 0:
-                k = dt / (tau + dt)
-                q[0] = q[0] + k * (f_req - q[0])
-                q[1] = q[1] + k * (r_req - q[1])
-            else:
-                q[0], q[1] = f_req, r_req
-            tau = g.force_filter_time
-            if tau > 0:
-                k = dt / (tau + dt)
-                q[2] = q[2] + k * (q[0] - q[2])
-                q[3] = q[3] + k * (q[1] - q[3])
-            else:
-                q[2], q[3] = q[0], q[1]
-        return q[2], q[3]
-
-
-def _lagged(lag: _Lagged, f_req: float, r_req: float, dt: float) -> tuple[float, float]:
-    """lag.update(f_req, r_req, dt) without the method call: the same operations in the same
-    order on the same list (tests/test_perf_ctrl5.py holds the two together)."""
-    q = lag.q
-    if q is None:
-        lag.q = [f_req, r_req, f_req, r_req]
-        return f_req, r_req
-    g = lag.g
-    tau = g.force_sensor_lag
-    if tau > 0:
-        k = dt / (tau + dt)
-        q0 = q[0] = q[0] + k * (f_req - q[0])
-        q1 = q[1] = q[1] + k * (r_req - q[1])
-    else:
-        q[0], q[1] = q0, q1 = f_req, r_req
-    tau = g.force_filter_time
-    if tau > 0:
-        k = dt / (tau + dt)
-        q2 = q[2] = q[2] + k * (q0 - q[2])
-        q3 = q[3] = q[3] + k * (q1 - q[3])
-        return q2, q3
-    q[2], q[3] = q0, q1
-    return q0, q1
+            q[0], q[1] = q0, q1 = f_req, r_req
+        tau = g.force_filter_time
+        if tau > 0:
+            k = dt / (tau + dt)
+            q2 = q[2] = q[2] + k * (q0 - q[2])
+            q3 = q[3] = q[3] + k * (q1 - q[3])
+            return q2, q3
+        q[2], q[3] = q0, q1
+        return q0, q1
 
 
 class _ForceMeasurement:
@@ -812,17 +789,15 @@ class _ForceMeasurement:
         # Wheel frame -> vehicle frame: the front wheels are turned by delta.
         front = (fy[0] + fy[1]) * c + (fx[0] + fx[1]) * s
         rear = fy[2] + fy[3]
-        if self.front is None:
-            self.front, self.rear = front, rear
-        else:
+        last = self.front
+        if last is not None:
             tau = self.g.force_filter_time       # _first_order written out, one gain for both
             if tau > 0:
                 k = dt / (tau + dt)
-                self.front = self.front + k * (front - self.front)
-                self.rear = self.rear + k * (rear - self.rear)
-            else:
-                self.front, self.rear = front, rear
-        return self.front, self.rear
+                front = last + k * (front - last)
+                rear = self.rear + k * (rear - self.rear)
+        self.front, self.rear = front, rear
+        return front, rear
 
     @property
     def band(self) -> float:
@@ -886,31 +861,16 @@ class LateralForceEsc(_EscBase):
     def _law(self, inputs, usable, delta, vx, ref, dt) -> Law:
         g, v = self.gains, self.vehicle
         fm = self._forces
-        # fm.update(inputs, usable, delta, dt) written out (the same operations in the same order)
-        fy = inputs.lateral_force
-        fx = inputs.longitudinal_force if "longitudinal_force" in usable else (0.0,) * 4
-        fg = fm.g
-        cd, sd = math.cos(delta), math.sin(delta)
-        front = (fy[0] + fy[1]) * cd + (fx[0] + fx[1]) * sd
-        rear = fy[2] + fy[3]
-        if fm.front is None:
-            fm.front, fm.rear = front, rear
-        else:
-            tau = fg.force_filter_time
-            if tau > 0:
-                k = dt / (tau + dt)
-                fm.front = front = fm.front + k * (front - fm.front)
-                fm.rear = rear = fm.rear + k * (rear - fm.rear)
-            else:
-                fm.front, fm.rear = front, rear
+        front, rear = fm.update(inputs, usable, delta, dt)
+        fy, fg = inputs.lateral_force, fm.g
         c = v.mass * vx * ref.yaw_rate_ref / v.wheelbase    # quasi_static_share(v, vx, ref)
         f_req, r_req = c * v.cg_to_rear_axle, c * v.cg_to_front_axle
-        fq, rq = _lagged(self._required, f_req, r_req, dt)
+        fq, rq = self._required.update(f_req, r_req, dt)
         ef, er = fq - front, rq - rear
         # Entry: only what the intended motion's own transient does not explain (see docs).
         f_exp, r_exp = self._model.update(self._ref.delta_lagged if g.expected_front_relaxation <= 0
                                           else delta, vx, dt)
-        fx_, rx_ = _lagged(self._expected, f_exp, r_exp, dt)
+        fx_, rx_ = self._expected.update(f_exp, r_exp, dt)
         gf, gr = fx_ - front, rx_ - rear
         band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
         exit_band = g.force_exit_fraction * band
@@ -982,7 +942,7 @@ class CombinedEsc(_YawRateChannel):
         r_ref, dr_ref = ref.yaw_rate_ref, ref.yaw_accel_ref
         f_req = (m * b * vx * r_ref + iz * dr_ref) / L
         r_req = (m * a * vx * r_ref - iz * dr_ref) / L
-        fq, rq = _lagged(self._required, f_req, r_req, dt)
+        fq, rq = self._required.update(f_req, r_req, dt)
         ef, er = fq - front, rq - rear
         fg = fm.g
         band = fg.force_deadband_factor * 2.0 * fg.force_error_per_wheel    # fm.band
