@@ -39,6 +39,14 @@ or from the caller (`compare --time-scale N`, which wins); `time_scale` and
 `time_scale_from` say which was used. Every time in the result (cycles, episodes, duration)
 is then the plant's; start_s/end_s stay the file's.
 
+Coverage leaves out the wait for the first complete set of inputs, as a live run does
+(runtime.coverage.InputWait: every frame the source expects received once; a car's ECUs do
+not all start sending in the same cycle): those cycles at the log's start count neither as
+cycles nor as missing inputs, so a recording gives the same coverage offline as live. A gap
+after that counts as missing. A log that never carries a complete set is counted from its
+first frame, as before (its `input_wait` says "complete": false). The gateway's cycles, the
+interventions and their episodes are those of the whole log.
+
 The log's own 0x3A0/0x3B0 frames are counted, never used as inputs. An algorithm that
 needs an input the log never carried (the source's missing_inputs, or no frame filling it
 in the whole log) is reported "not applicable" with the missing inputs, not run on NaNs
@@ -65,8 +73,9 @@ from rcp_gateway.evaluation.text import number, plural
 from rcp_gateway.algorithms import make_controller
 from rcp_gateway.algorithms.registry import check_algorithm
 from rcp_gateway.algorithms.vehicle import ControllerVehicleParams
-from rcp_gateway.runtime.coverage import (COVERED, COVERED_THRESHOLD, NOT_APPLICABLE, PARTIAL, UNCOVERED, coverage_summary, format_count,
-                                          format_safe_state, not_applicable_summary, total_by_status)
+from rcp_gateway.runtime.coverage import (COVERED, COVERED_THRESHOLD, NOT_APPLICABLE, PARTIAL, UNCOVERED, InputWait,
+                                          coverage_summary, describe_input_wait, format_count, format_safe_state,
+                                          not_applicable_summary, total_by_status)
 from rcp_gateway.runtime.gateway import Gateway, GatewayConfig
 from rcp_gateway.logs.reader import TIME_GAP_S, LogRead, read_log
 from rcp_gateway.inputs.sources import InputSource, NativeSource, input_frames
@@ -393,9 +402,13 @@ class LogComparison:
     wall_s: float = 0.0
     time_scale: float = 1.0          # the recording's (`run --time-scale`): times are the plant's
     time_scale_from: str = "no sidecar"   # "sidecar", "given", or why there was none
+    input_wait: dict | None = None   # InputWait.to_dict(): the cycles coverage leaves out at the start
+    #                                  (None, not in the dict, live: listen_only's JSON has it at the top)
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
+        if d["input_wait"] is None:
+            del d["input_wait"]
         d["algorithms"] = {k: v.to_dict() for k, v in self.algorithms.items()}
         d["frames_per_s"] = self.frames / self.wall_s if self.wall_s > 0 else None
         return d
@@ -483,10 +496,14 @@ class CountingSource:
 
 
 def shadow_results(setup: ShadowSetup, source: InputSource, decoder: CountingSource, *,
-                   cycles: int, interventions, fault_cycles) -> dict[str, AlgorithmResult]:
+                   cycles: int, interventions, fault_cycles,
+                   wait: InputWait | None = None) -> dict[str, AlgorithmResult]:
     """Per algorithm, in the requested order: not applicable (the source lacks an input it
     needs; in a log of our own bus also an input no frame ever filled), or its count with
-    its coverage. cycles/interventions/fault_cycles: the gateway's (or a snapshot of them)."""
+    its coverage. cycles/interventions/fault_cycles: the gateway's (or a snapshot of them).
+    wait: coverage and fault_cycles leave out the cycles before the first complete set of
+    inputs (InputWait.counted) if one came; without one (or a wait never complete) every
+    cycle counts."""
     out: dict[str, AlgorithmResult] = {}
     fills = input_frames(source.codec)
     carried = {f for f in decoder.delivered if f in setup.config.expected_frames}
@@ -504,10 +521,14 @@ def shadow_results(setup: ShadowSetup, source: InputSource, decoder: CountingSou
             out[n] = AlgorithmResult(n, False, missing_inputs=missing)
             continue
         counter = interventions[n]
+        counted, faults = cycles, fault_cycles[n]
+        if wait is not None and wait.complete and wait.cycles:
+            counted, faults = wait.counted(n, cycles, faults)
+            faults = Counter(faults)
         out[n] = AlgorithmResult(
             n, True, counter.count, [e.to_dict() for e in counter.episodes],
-            fault_cycles=dict(fault_cycles[n].most_common()),
-            coverage=coverage_summary(cycles, fault_cycles[n], period), never_received=missing,
+            fault_cycles=dict(faults.most_common()),
+            coverage=coverage_summary(counted, faults, period), never_received=missing,
             intervention_counts=counter.counts())
     return out
 
@@ -576,8 +597,11 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     sample = operator.itemgetter(*_EVAL_SIGNALS.values())
     wall0 = time.perf_counter()
     last_report = [wall0]
+    wait = InputWait()        # the wait for the first complete set of inputs, left out of coverage
 
     def on_cycle(gw: Gateway) -> None:
+        if not wait.complete:
+            wait.observe(gw)
         now = clock.now()
         if eval_state["on"]:
             if clock.first_t is not None and now - clock.first_t > EVALUATION_MAX_S:
@@ -627,7 +651,9 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     out.log_problems_by_kind = dict(log.problems_by_kind)
     out.problems = [p.to_dict() for p in log.problems]
     out.algorithms = shadow_results(setup, source, decoder, cycles=gateway.counters.cycles,
-                                    interventions=gateway.interventions, fault_cycles=gateway.fault_cycles)
+                                    interventions=gateway.interventions, fault_cycles=gateway.fault_cycles,
+                                    wait=wait)
+    out.input_wait = wait.to_dict()
     out.source_report = source.report()
     out.source_channel = channel
     out.other_channel_frames = dict(sorted(other.items()))
@@ -751,6 +777,9 @@ def format_log_comparison(data: dict) -> str:
             lines.append(f"  channel {lg['source_channel']} only; skipped "
                          + (", ".join(f"{v} frames of {k}" for k, v in lg["other_channel_frames"].items())
                             or "nothing (every frame was on it)"))
+        wait = lg.get("input_wait")
+        if wait and wait["cycles"]:
+            lines.append(f"  coverage: {describe_input_wait(wait, log=True)}")
         lines.extend(_source_lines(lg))
         for p in lg["problems"][:5]:
             lines.append(f"    {p['text']}")

@@ -18,8 +18,8 @@ sending in the same cycle): those cycles are not counted at all, neither as cycl
 missing inputs; the JSON's "input_wait" says how long it was. A gap after that counts as
 missing, as everywhere. If no complete set ever arrives, the window starts at the cycle
 before the one that received the first frame, and the frames that never came count as
-missing (input_wait "complete": false). Offline, compare counts from the first frame (a
-log starts where it starts): a live count leaves out those first cycles.
+missing (input_wait "complete": false). Offline, compare leaves out the same wait at the
+log's start (the same InputWait), so a recording of the car gives the same coverage offline.
 
 What real time changes against an offline compare of the same frames (docs/signal-maps.md):
 the cycle grid is not aligned to the frames (a frame lands in the cycle after its arrival,

@@ -20,9 +20,12 @@ drive does not.
 A live run (`rcp-gateway run`) starts before the plant does: until the first complete set of
 inputs (every frame the gateway expects received once) it waits, and those cycles are not
 counted at all (InputWait: neither as cycles nor as missing inputs; the summary says how long
-it waited). A gap after the inputs arrived counts as missing, as everywhere. A lockstep run and
-a log's comparison have no such wait (the plant starts with the gateway; a log starts where it
-starts): they count every cycle.
+it waited). A gap after the inputs arrived counts as missing, as everywhere. A log's comparison
+(`rcp-gateway compare`) leaves out the same wait at the log's start, by the same rule, so that
+a recording gives the same coverage offline as it did live (a car's ECUs do not all start
+sending in the same cycle); a log that never carries a complete set is counted from its first
+frame. A lockstep run has no such wait (the plant starts with the gateway): it counts every
+cycle.
 """
 from __future__ import annotations
 
@@ -62,7 +65,8 @@ def not_applicable_summary(missing: tuple[str, ...] | list[str]) -> dict:
 class InputWait:
     """The gateway's wait for its first complete set of inputs, watched after every cycle
     (`observe(gateway)`, e.g. as run_realtime's on_cycle): the cycles until then and their
-    safe-state cycles by fault, which gateway_coverage then leaves out. "Complete": every frame
+    safe-state cycles by fault, which gateway_coverage (a live run) and compare's
+    shadow_results (a log) then leave out (`counted`). "Complete": every frame
     the gateway expects (its snapshot's `expected`) has been received at least once; what
     happens after that (a gap, a late frame) is counted as usual."""
 
@@ -84,6 +88,14 @@ class InputWait:
         self.fault_cycles = {name: dict(c) for name, c in gateway.fault_cycles.items()}
         self.period = gateway.config.period
 
+    def counted(self, name: str, cycles: int, fault_cycles: Mapping[str, int]) -> tuple[int, dict[str, int]]:
+        """(cycles, safe-state cycles by fault) of algorithm `name` without the wait's: the
+        gateway's counts (cycles, fault_cycles[name]) less those of the cycles before the first
+        complete set of inputs (faults left with no cycle dropped)."""
+        before = self.fault_cycles.get(name, {})
+        return cycles - self.cycles, {k: n - before.get(k, 0) for k, n in fault_cycles.items()
+                                      if n - before.get(k, 0) > 0}
+
     @property
     def waited_s(self) -> float:
         return round(self.cycles * self.period, 9)
@@ -91,19 +103,34 @@ class InputWait:
     def to_dict(self) -> dict:
         return {"waited_s": self.waited_s, "cycles": self.cycles, "complete": self.complete}
 
-    def describe(self) -> str:
-        """'waited 1.23 s (246 cycles) for the first inputs, not counted as missing' (or: none came)."""
-        if not self.complete:
-            return (f"no complete set of inputs in {self.waited_s:.2f} s ({self.cycles} cycles): "
-                    f"the plant or the car never sent every frame")
-        return (f"waited {self.waited_s:.2f} s ({self.cycles} cycles) for the first inputs "
-                f"(the plant or the car not yet sending them all): not counted as missing")
+    def describe(self, log: bool = False) -> str:
+        """'waited 1.23 s (246 cycles) for the first inputs, not counted as missing' (or: none
+        came); see describe_input_wait."""
+        return describe_input_wait(self.to_dict(), log)
+
+
+def describe_input_wait(wait: Mapping, log: bool = False) -> str:
+    """An InputWait.to_dict() in words. log: the wait at a recorded log's start (compare),
+    where no complete set means the cycles are counted from the first frame."""
+    waited_s, cycles = wait["waited_s"], wait["cycles"]
+    if log:
+        if not wait["complete"]:
+            return (f"no complete set of inputs in the log ({cycles} cycles): not every expected "
+                    f"frame is in it; counted from the first frame")
+        return (f"waited {waited_s:.2f} s ({cycles} cycles) for the first inputs "
+                f"(the log not yet carrying them all): not counted as missing")
+    if not wait["complete"]:
+        return (f"no complete set of inputs in {waited_s:.2f} s ({cycles} cycles): "
+                f"the plant or the car never sent every frame")
+    return (f"waited {waited_s:.2f} s ({cycles} cycles) for the first inputs "
+            f"(the plant or the car not yet sending them all): not counted as missing")
 
 
 def gateway_coverage(gateway, wait: InputWait | None = None) -> dict[str, dict]:
     """Coverage of every algorithm the gateway ran (active and shadows). wait (default: the
     gateway's `input_wait`, set by `rcp-gateway run`): the cycles before the first complete set
-    of inputs are left out (InputWait); without one every cycle counts (lockstep, compare)."""
+    of inputs are left out (InputWait); without one every cycle counts (lockstep; compare
+    leaves out its own wait in lockstep.compare.shadow_results)."""
     if wait is None:
         wait = getattr(gateway, "input_wait", None)   # (getattr: any object with interventions)
     cycles, period = gateway.counters.cycles, gateway.config.period
@@ -111,9 +138,7 @@ def gateway_coverage(gateway, wait: InputWait | None = None) -> dict[str, dict]:
     for name in gateway.interventions:
         faults = gateway.fault_cycles[name]
         if wait is not None and wait.cycles:
-            before = wait.fault_cycles.get(name, {})
-            faults = {k: n - before.get(k, 0) for k, n in faults.items() if n - before.get(k, 0) > 0}
-            out[name] = coverage_summary(cycles - wait.cycles, faults, period)
+            out[name] = coverage_summary(*wait.counted(name, cycles, faults), period)
             out[name]["waited_for_inputs_s"] = wait.waited_s
         else:
             out[name] = coverage_summary(cycles, faults, period)
