@@ -1,6 +1,6 @@
 """A/B of the plant side of the lockstep loop alone: two source trees, alternating, in subprocesses.
 
-    python bench/ab5_plant_node.py OLD_TREE [NEW_TREE] [--pairs 4] [--runs 3]
+    python bench/ab_plant_node.py OLD_TREE [NEW_TREE] [--pairs 4] [--runs 3]
 
 Each subprocess imports one tree, records the gateway's frames (0x3A0, 0x3B0) of one lockstep
 run (Sine with Dwell 270 deg, lateral-force ESC, 10 s), then replays them onto an in-process bus
@@ -14,16 +14,13 @@ alternate so that both see the same minutes of a shared machine.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 
-RUN = r'''
-import hashlib, json, sys, time
-sys.path.insert(0, sys.argv[1])
-import can, rcp_gateway
-assert rcp_gateway.__file__.startswith(sys.argv[1]), rcp_gateway.__file__
+from ab_common import add_tree_args, load_average, pair_order, run_worker, trees_of, worker_prelude
+
+RUN = worker_prelude() + r'''
+import hashlib, json, time
+import can
 from rcp_gateway.lockstep.simulate import simulate
 from rcp_gateway.runtime.clock import SimulatedClock
 from rcp_gateway.wire.bus import BusConfig, open_bus
@@ -74,25 +71,18 @@ print(json.dumps({"ms": 1e3 * min(c for c, _, _ in res) / 10.0, "digest": res[0]
 '''
 
 
-def run(tree: str, runs: int) -> dict:
-    p = subprocess.run([sys.executable, "-c", RUN, tree, str(runs)], capture_output=True, text=True)
-    if p.returncode:
-        sys.exit(f"{tree} failed:\n{p.stderr[-3000:]}")
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("old")
-    ap.add_argument("new", nargs="?", default=os.getcwd())
+    add_tree_args(ap)
     ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
-    old, new = os.path.abspath(args.old), os.path.abspath(args.new)
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    trees = trees_of(args)
+    print(f"load average before: {load_average()}")
     ratios, digests = [], set()
     for k in range(args.pairs):
-        a, b = run(old, args.runs), run(new, args.runs)
+        got = {tag: run_worker(RUN, trees[tag], (args.runs,), tag) for tag in pair_order(k)}
+        a, b = got["old"], got["new"]
         digests |= {a["digest"], b["digest"]}
         ratios.append(b["ms"] / a["ms"])
         print(f"pair {k + 1}: old {a['ms']:.2f} ms, new {b['ms']:.2f} ms per simulated s "
@@ -100,7 +90,7 @@ def main() -> int:
     ratios.sort()
     print(f"new/old median {ratios[len(ratios) // 2]:.3f}; frames sent "
           f"{'IDENTICAL' if len(digests) == 1 else 'DIFFERENT'}")
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"load average after: {load_average()}")
     return 0 if len(digests) == 1 else 1
 
 
