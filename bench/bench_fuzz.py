@@ -38,8 +38,9 @@ from rcp_gateway.runtime.clock import SimulatedClock  # noqa: E402
 from rcp_gateway.runtime.gateway import Gateway, GatewayConfig  # noqa: E402
 from rcp_gateway.wire.codec import WHEELS, Codec, ControlMode, FrameError  # noqa: E402
 from rcp_gateway.wire.fuzz import FrameOracle, Scenario  # noqa: E402
+from rcp_gateway.wire.own_frames import gateway_output_ids  # noqa: E402
 
-OWN_IDS = {0x3A0, 0x3B0}
+OWN_IDS = gateway_output_ids()   # every frame the DBC's gateway node sends (wire.own_frames)
 ALGORITHMS = ("yaw-rate", "lateral-force", "none")
 
 

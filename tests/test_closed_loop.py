@@ -15,6 +15,7 @@ from rcp_gateway.evaluation.thesis import THESIS_RESULTS
 from rcp_gateway.lockstep.report import format_beside_thesis
 from rcp_gateway.lockstep.simulate import simulate
 from rcp_gateway.wire.codec import MOTOR_STATUS_FRAME, WHEELS, Codec, ControlMode
+from rcp_gateway.wire.own_frames import frames_sent_in
 
 
 def swd(algorithm, **kw):
@@ -54,7 +55,8 @@ def test_every_frame_went_through_the_codec(swd_runs):
     r = swd_runs["yaw-rate"]
     c = r.counters
     cycles = c["gateway"]["cycles"]
-    assert c["gateway"]["frames_sent"] == 2 * cycles          # 0x3A0 + status each cycle
+    # 0x3A0 + status each cycle, GW_Reference every 4: every frame of the DBC's gateway node
+    assert c["gateway"]["frames_sent"] == sum(frames_sent_in(cycles, 200.0).values())
     assert c["plant_node"]["commands_received"] >= cycles - 2  # all but the last in flight
     assert c["gateway"]["frames_rejected"] == 0
     assert c["plant_node"]["commands_rejected"] == 0

@@ -15,6 +15,7 @@ from rcp_gateway.logs.recorder import Recorder
 from rcp_gateway.lockstep.simulate import simulate
 from rcp_gateway.inputs.sources import InputSource, NativeSource
 from rcp_gateway.wire.codec import Codec
+from rcp_gateway.wire.own_frames import frames_sent_in
 
 # .mf4: python-can's MF4Writer on asammdf (the test extra has it; extra `mdf`)
 HAVE_ASAMMDF = importlib.util.find_spec("asammdf") is not None
@@ -44,7 +45,7 @@ def test_offline_comparison_reproduces_the_live_interventions(recorded, ext):
     res = compare_log(recorded["paths"][ext], ALGOS, vehicle=recorded["vehicle"])
     assert res.rejected == 0 and res.log_problems == 0
     assert res.aligned_to_status and res.cycles == run.counters["gateway"]["cycles"]
-    assert res.output_frames == {"ESC_TgPrs": res.cycles, "GW_Status": res.cycles}
+    assert res.output_frames == frames_sent_in(res.cycles, 200.0)     # the DBC's gateway frames
     for name in ALGOS:                     # active and shadow alike
         live = run.interventions[name]
         got = res.algorithms[name]

@@ -26,11 +26,12 @@ from rcp_gateway.runtime.clock import SimulatedClock
 from rcp_gateway.runtime.gateway import Gateway, GatewayConfig
 from rcp_gateway.wire.codec import WHEELS, Codec, ControlMode, FrameError
 from rcp_gateway.wire.fuzz import FD_LENGTHS, FrameOracle, Scenario
+from rcp_gateway.wire.own_frames import gateway_output_ids
 
 FUZZ = settings(settings.get_profile(os.environ.get("HYPOTHESIS_PROFILE", "fuzz-quick")))
 VEHICLE = ControllerVehicleParams.from_toml()
 ORACLE = FrameOracle(Codec())
-OWN_IDS = {0x3A0, 0x3A1, 0x3B0}      # the DBC's GW frames (0x3A1: motor torque, issue 16)
+OWN_IDS = gateway_output_ids()   # the DBC's GW frames (wire.own_frames: the DBC decides)
 DEG = math.pi / 180.0
 _channels = itertools.count()
 # Frames come from random.Random(seed): hypothesis picks (and reports) the seed; its own

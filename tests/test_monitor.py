@@ -92,8 +92,14 @@ def test_the_state_shows_what_the_log_holds(run):
     rates = {r.name: (r.rate_hz, r.expected_hz) for r in view.frames if r.count}
     for name, (rate, expected) in rates.items():
         assert rate == pytest.approx(expected, rel=0.02), name
+    # the gateway's reference and estimates, from GW_Reference (0x3B1); an old log without it:
+    # tests/test_reference_frame.py
+    ref = last["GW_Reference"]
+    assert ref["reference_valid"] == 1 and ref["sideslip_estimate_valid"] == 1    # yaw-rate: both
+    assert view.yaw_rate_ref.value == ref["yaw_rate_ref"] and view.yaw_rate_ref.ok
+    assert view.sideslip_estimate.value == ref["sideslip_estimate"] and view.sideslip_estimate.ok
+    assert view.speed_estimate.value == ref["speed_estimate"] and view.speed_estimate.ok
     # what the wire does not carry is said to be absent, not shown as 0
-    assert view.yaw_rate_ref.state == "absent" and view.sideslip_estimate.state == "absent"
     assert all(v.state == "absent" for v in view.motor_target_torque + view.motor_torque)
 
 
@@ -219,7 +225,8 @@ def test_the_terminal_app_renders_the_values(run):
     assert status_row[0] == "0x3B0" and status_row[2] == str(counts[0x3B0])
     assert "YawRate" in gateway and f"ESC activations       {view.interventions} (" in gateway
     assert f"{view.yaw_rate.value * 57.29577951308232:.1f} deg/s" in vehicle
-    assert "absent" in vehicle                          # no reference on the wire (yet)
+    assert f"{view.yaw_rate_ref.value * 57.29577951308232:.1f} deg/s" in vehicle     # GW_Reference (0x3B1)
+    assert "speed estimate (GW)" in vehicle and "no GW_Reference" not in vehicle
     assert f"{view.measured_pressure_bar[0].value:.1f}" in wheels
     assert yaw_cell[1] == f"{view.yaw_rate.value:.4g}"
 
@@ -234,7 +241,9 @@ def test_monitor_log_replays_into_the_view(run, tmp_path, capsys):
     assert data["frames_total"] == len(msgs) and data["rejected"] == {}
     assert data["yaw_rate"]["value"] == last["IMU_YawRateAccel"]["yaw_rate"]
     assert {f["name"]: f["count"] for f in data["frames"] if f["count"]} == dict(counts)
-    assert "GW_Status" in text and "yaw rate reference      absent" in text
+    assert "GW_Status" in text and "GW_Reference" in text and "yaw rate reference      absent" not in text
+    assert data["yaw_rate_ref"] == {"value": last["GW_Reference"]["yaw_rate_ref"], "state": "ok"}
+    assert data["speed_estimate"] == {"value": last["GW_Reference"]["speed_estimate"], "state": "ok"}
     # at 40x the 5.9 s log takes about 0.15 s of wall time and shows the same last view
     out2 = tmp_path / "view2.json"
     assert cli.main(["monitor", "--log", str(run["log"]), "--speed", "40", "--plain", "--status-every", "0",

@@ -11,7 +11,7 @@ from rcp_gateway.lockstep.compare import compare_log, format_log_comparison, sum
 from rcp_gateway.evaluation.maneuver import ideal_sine_with_dwell
 from rcp_gateway.lockstep.simulate import simulate
 from rcp_gateway.wire.codec import Codec
-from rcp_gateway.wire.own_frames import judge_gateway_frames
+from rcp_gateway.wire.own_frames import gateway_output_ids, judge_gateway_frames
 
 from test_maneuver_detect import _native_log
 
@@ -57,7 +57,9 @@ def test_a_recorded_gateway_is_ours_and_aligns_the_comparison(tmp_path):
             w.on_message_received(m)
     res = compare_log(path, ("yaw-rate",))
     assert res.aligned_to_status and res.output_frames["GW_Status"] > 100
-    assert {v["id"]: v["ours"] for v in res.gateway_id_verdicts} == {"0x3A0": True, "0x3B0": True}
+    # every frame the DBC says the gateway sends, but the motor frame (a car without machines)
+    assert {v["id"]: v["ours"] for v in res.gateway_id_verdicts} == \
+        {f"0x{i:03X}": True for i in gateway_output_ids(CODEC) - {CODEC.frame_id("GW_MotorTorque")}}
     assert res.foreign_on_gateway_ids == {}
 
 
@@ -96,7 +98,7 @@ def test_the_motor_torque_frame_is_judged_as_the_others():
     assert not judge_gateway_frames(other, CODEC)[0x3A1].ours
 
 
-def test_a_motor_cars_recording_drops_all_three_gateway_frames_on_replay(tmp_path):
+def test_a_motor_cars_recording_drops_all_the_gateway_frames_on_replay(tmp_path):
     from rcp_gateway.logs.player import own_gateway_ids
     rec = []
     simulate("sine-with-dwell", "yaw-rate", vehicle="suv-in-wheel-motors",
@@ -107,7 +109,7 @@ def test_a_motor_cars_recording_drops_all_three_gateway_frames_on_replay(tmp_pat
         for m in rec:
             w.on_message_received(m)
     drop, verdicts = own_gateway_ids(path)
-    assert drop == {0x3A0, 0x3A1, 0x3B0}, {i: str(v) for i, v in verdicts.items()}
+    assert drop == gateway_output_ids(CODEC) and 0x3A1 in drop, {i: str(v) for i, v in verdicts.items()}
     res = compare_log(path, ("yaw-rate",))
-    assert {v["id"]: v["ours"] for v in res.gateway_id_verdicts} == {"0x3A0": True, "0x3A1": True, "0x3B0": True}
+    assert {v["id"]: v["ours"] for v in res.gateway_id_verdicts} == {f"0x{i:03X}": True for i in drop}
     assert res.output_frames["GW_MotorTorque"] > 100 and res.foreign_on_gateway_ids == {}

@@ -20,9 +20,10 @@ from rcp_gateway.lockstep.compare import compare_log
 from rcp_gateway.logs import recorder as recorder_mod
 from rcp_gateway.logs.reader import read_log
 from rcp_gateway.wire.fuzz import Scenario
+from rcp_gateway.wire.own_frames import gateway_output_ids
 
 ROOT = Path(__file__).resolve().parents[1]
-GATEWAY_IDS = (0x3A0, 0x3B0)
+GATEWAY_IDS = gateway_output_ids()     # the DBC's frames of the gateway node
 
 
 # -- MDF 4 ---------------------------------------------------------------------------------------------

@@ -63,7 +63,14 @@ def test_bad_remaps_are_rejected():
 
 
 def test_the_dbc_decides_which_frames_are_gateway_commands():
-    assert gateway_command_ids() == {0x3A0, 0x3A1, 0x3B0}       # 0x3A1: the motor torque command (issue 16)
+    from rcp_gateway.wire.codec import Codec
+    from rcp_gateway.wire.own_frames import gateway_output_ids
+    # every frame the DBC's gateway node sends (0x3A1: the motor torque command, issue 16; 0x3B1:
+    # GW_Reference for the monitor), and nothing else
+    codec = Codec()
+    assert gateway_command_ids() == gateway_output_ids(codec) == \
+        {codec.frame_id(n) for n in codec.frame_names if "GW" in codec.db.get_message_by_name(n).senders}
+    assert {0x3A0, 0x3A1, 0x3B0, 0x3B1} <= gateway_command_ids()
 
 
 @pytest.mark.parametrize("kw", [{"speed": 0}, {"speed": -1}, {"speed": float("nan")}, {"loops": 0},

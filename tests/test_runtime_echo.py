@@ -17,6 +17,12 @@ from rcp_gateway.runtime.gateway import (ECHO_WINDOW_S, Gateway, GatewayConfig, 
                                          echoes_own_frames)
 from rcp_gateway.wire.bus import BusWrapper
 from rcp_gateway.wire.codec import Codec
+from rcp_gateway.wire.own_frames import frames_sent_in
+
+
+def _last_cycle(n: int) -> int:
+    """The frames the gateway sent in the n-th of its first n cycles (200 Hz), by the DBC."""
+    return sum(frames_sent_in(n, 200.0).values()) - sum(frames_sent_in(n - 1, 200.0).values())
 
 
 def _msg(frame_id: int, data: bytes) -> can.Message:
@@ -109,7 +115,7 @@ def test_own_echoes_are_not_another_nodes_frames_but_a_foreign_copy_is():
         for k in range(20):
             gw.cycle(0.005 * k)
         assert gw.counters.frames_foreign_command == 0
-        assert gw.own_echoes == gw.counters.frames_sent - 2      # the last cycle's two: not drained yet
+        assert gw.own_echoes == gw.counters.frames_sent - _last_cycle(20)   # the last cycle's: not drained yet
         last = gw.codec.command_message(gw.last_command.target_pressure_bar, gw.last_command.control_mode)
         other.send(last)                                          # a copy of what we sent ...
         other.send(_msg(0x3A0, bytes(8)))                         # ... and another command
@@ -130,7 +136,7 @@ def test_without_echo_matching_every_copy_is_foreign():
         assert gw._sent_frames is None
         for k in range(10):
             gw.cycle(0.005 * k)
-        assert gw.counters.frames_foreign_command == gw.counters.frames_sent - 2 > 0
+        assert gw.counters.frames_foreign_command == gw.counters.frames_sent - _last_cycle(10) > 0
         assert gw.own_echoes == 0 and "frames_own_echo" not in gw.timing()
     finally:
         bus.shutdown()
@@ -166,7 +172,7 @@ def test_on_a_real_udp_multicast_bus_only_another_nodes_frames_are_foreign():
         time.sleep(0.2)
         gw.cycle(0.2)                                 # drains the last echoes
         assert gw.counters.frames_foreign_command == 0, gw.counters
-        assert gw.own_echoes >= gw.counters.frames_sent - 2 - 4 > 60    # (UDP may lose one)
+        assert gw.own_echoes >= gw.counters.frames_sent - _last_cycle(41) - 4 > 60    # (UDP may lose one)
         other.send(_msg(0x3A0, bytes(8)))             # another node's command
         time.sleep(0.2)
         gw.cycle(0.3)

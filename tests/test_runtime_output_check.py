@@ -14,6 +14,7 @@ from rcp_gateway.algorithms.interface import passive_command
 from rcp_gateway.runtime.clock import SimulatedClock
 from rcp_gateway.runtime.gateway import Gateway, GatewayConfig
 from rcp_gateway.wire.codec import Codec, ControlMode
+from rcp_gateway.wire.own_frames import frames_sent_in
 
 
 class _Fixed:
@@ -47,7 +48,7 @@ def test_what_the_frames_cannot_carry_is_invalid_not_an_exception(fields):
         for k in range(3):
             cmd = gw.cycle(0.005 * k)
         assert cmd.fault == "controller_output_invalid" and cmd.control_mode == ControlMode.PASSIVE
-        assert gw.counters.frames_sent == 6 and gw.counters.send_errors == 0
+        assert gw.counters.frames_sent == sum(frames_sent_in(3, 200.0).values()) and gw.counters.send_errors == 0
     finally:
         bus.shutdown()
 
@@ -66,6 +67,6 @@ def test_a_command_the_frames_carry_is_sent(fields):
         gw.snapshot._timeout_list = tuple(gw.snapshot.timeouts.items())
         cmd = gw.cycle(0.0)
         assert cmd.fault is None and cmd.control_mode == ControlMode.PRESSURE_CONTROL
-        assert gw.counters.frames_sent == 2
+        assert gw.counters.frames_sent == sum(frames_sent_in(1, 200.0).values())    # the DBC's gateway frames
     finally:
         bus.shutdown()

@@ -27,6 +27,7 @@ from rcp_gateway.runtime.gateway import BUS_DOWN_FAULT, Gateway, GatewayConfig, 
 from rcp_gateway.runtime.realtime import Reconnector, run_realtime
 from rcp_gateway.wire.bus import BusConfig
 from rcp_gateway.wire.codec import COMMAND_FRAME, STATUS_FRAME, Codec, ControlMode
+from rcp_gateway.wire.own_frames import frames_sent_in
 from sim_plant.maneuvers import make_maneuver
 from sim_plant.node import PlantNode
 from sim_plant.params import load_vehicle
@@ -34,6 +35,15 @@ from sim_plant.plant import Plant, PlantConfig
 
 CODEC = Codec()
 CMD_ID, STATUS_ID = CODEC.frame_id(COMMAND_FRAME), CODEC.frame_id(STATUS_FRAME)
+def _frames_in(cycles: int, rate_hz: float = GatewayConfig().rate_hz) -> int:
+    """The gateway's frames in its first `cycles` cycles, by the DBC (wire.own_frames: every
+    frame of its node, on a car without machines)."""
+    return sum(frames_sent_in(cycles, rate_hz, CODEC).values())
+
+
+FIRST_CYCLE = _frames_in(1)       # every one of them goes out in the first cycle
+
+
 STALE_BITS = ("fault_steering_stale", "fault_yaw_rate_stale", "fault_wheel_speed_stale",
               "fault_hub_force_stale", "fault_pressure_stale")
 
@@ -123,8 +133,8 @@ def test_a_full_queue_is_retried_and_is_not_a_lost_link():
     bus = _NoBuffers(link, "gw")
     gw = Gateway(bus, CODEC, GatewayConfig(send_retries=3), SimulatedClock())
     gw.cycle(0.0)
-    assert bus.send_calls == 2 * 4              # two frames, each tried 1 + 3 times
-    assert gw.counters.send_errors == 2 and gw.counters.send_retries == 6
+    assert bus.send_calls == FIRST_CYCLE * 4    # every frame of the cycle, each tried 1 + 3 times
+    assert gw.counters.send_errors == FIRST_CYCLE and gw.counters.send_retries == 3 * FIRST_CYCLE
     assert not gw.bus_down and gw.counters.bus_down == 0
 
 
@@ -133,7 +143,7 @@ def test_link_down_on_send_is_not_retried_and_silences_the_gateway():
     bus = link.open()
     gw = Gateway(bus, CODEC, GatewayConfig(send_retries=3), SimulatedClock())
     gw.cycle(0.0)
-    assert gw.counters.frames_sent == 2
+    assert gw.counters.frames_sent == FIRST_CYCLE
     link.set_up(False)
     bus.pending_error = False                   # as if the recv error had gone unread: send finds it
     calls = bus.send_calls
@@ -157,7 +167,7 @@ def test_link_down_seen_on_receive_enters_the_safe_state():
     link.set_up(False)                          # the gateway's next recv raises ENETDOWN
     sent = len(link.wire)
     assert gw.cycle(0.005).fault == BUS_DOWN_FAULT
-    assert gw.bus_down and len(link.wire) == sent and bus.send_calls == 2
+    assert gw.bus_down and len(link.wire) == sent and bus.send_calls == FIRST_CYCLE
 
 
 def test_listen_only_gateway_is_back_when_frames_come_in_again():
@@ -304,7 +314,7 @@ def test_without_an_outage_nothing_of_this_is_visible():
     link, gw, node, rc, cycles, out = _closed_loop()
     assert out == "" and gw.counters.bus_down == 0 and gw.counters.bus_reopens == 0
     assert gw.counters.send_errors == 0 and BUS_DOWN_FAULT not in gw.counters.faults
-    assert len(_gateway_frames(link)) == 2 * gw.counters.cycles
+    assert len(_gateway_frames(link)) == _frames_in(gw.counters.cycles)
 
 
 # -- run_realtime wires it together (real clock, fake bus) -----------------------------------------

@@ -86,7 +86,7 @@ SIGNED_FRAMES = [f for f in ALL_FRAMES if _signed(_CHECKOUT, f)]
 def test_signed_frames_are_the_expected_ones():
     assert set(SIGNED_FRAMES) == {"SAS_Steering", "IMU_YawRateAccel", "INS_Reference",
                                   "HUB_LateralForce", "HUB_LongitudinalForce", "GW_Status",
-                                  "MCU_MotorTorque", "GW_MotorTorque"}
+                                  "MCU_MotorTorque", "GW_MotorTorque", "GW_Reference"}
 
 
 @pytest.mark.parametrize("frame", SIGNED_FRAMES)
@@ -318,7 +318,7 @@ def test_frames_with_reserved_bits_are_the_expected_ones():
     # The 4x16-bit frames use every bit; the others leave some reserved.
     assert set(FRAMES_WITH_RESERVED) == {"SAS_Steering", "IMU_YawRateAccel", "INS_Reference",
                                          "HCU_WheelPressure", "ESC_TgPrs", "GW_Status",
-                                         "MCU_MotorTorque", "GW_MotorTorque"}
+                                         "MCU_MotorTorque", "GW_MotorTorque", "GW_Reference"}
 
 
 @pytest.mark.parametrize("frame", FRAMES_WITH_RESERVED)

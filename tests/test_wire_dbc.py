@@ -30,7 +30,7 @@ def db():
 
 def test_dbc_loads_in_strict_mode(db):
     # strict=True: overlapping signals or signals outside the frame raise on load.
-    assert len(db.messages) == 12                      # 10 + the motor frames 0x120, 0x3A1 (issue 16)
+    assert len(db.messages) == 13    # 10 + the motor frames 0x120, 0x3A1 (issue 16) + GW_Reference 0x3B1 (monitor)
     assert {m.frame_id for m in db.messages} >= DOCUMENTED_IDS
 
 

@@ -206,14 +206,16 @@ def test_run_caps_daq_frames_per_cycle_by_the_bus_budget_and_says_when_told_more
     lines = []
     assert config_from_args(p.parse_args(["--xcp"]), warn=lines.append).max_odt == 2 and lines == []
     assert config_from_args(p.parse_args(["--xcp", "--xcp-max-odt", "4"]), warn=lines.append).max_odt == 4
-    assert len(lines) == 1 and "66.1 %" in lines[0] and "2 would keep it" in lines[0]
+    from rcp_gateway.cli.xcp import xcp_bus_load       # 67.5 % with GW_Reference 0x3B1 (66.1 before)
+    assert len(lines) == 1 and f"{100 * xcp_bus_load(4, 200.0):.1f} %" in lines[0] and "2 would keep it" in lines[0]
     assert config_from_args(p.parse_args(["--xcp", "--rate-hz", "1000"]), warn=lines.append).max_odt == 1
     assert len(lines) == 2 and "over its 60 % budget" in lines[1]
 
 
 def test_the_daq_cap_counts_the_motor_frames_on_a_car_with_machines():
     """A car with [motors]: the gateway sends 0x3A1 every cycle and the plant 0x120, so at 200 Hz
-    the bus has room for one DAQ frame per cycle, not two (58.1 % vs 63.4 % worst case with 2)."""
+    the bus has room for one DAQ frame per cycle, not two (59.4 % vs 64.8 % worst case with 2,
+    GW_Reference 0x3B1 included; 58.1 / 63.4 % before it)."""
     import argparse
 
     from rcp_gateway.cli.xcp import add_run_args, budget_max_odt, config_from_args, xcp_bus_load

@@ -26,7 +26,7 @@ def _pairs(title: str, lines: list[tuple[str, str]], alarm=lambda k, v: False) -
     t.add_column(style="bold")
     t.add_column()
     for k, v in lines:
-        t.add_row(k, Text(v, style="bold red" if alarm(k, v) else ("dim" if "absent" in v or "stale" in v else "")))
+        t.add_row(k, Text(v, style="bold red" if alarm(k, v) else ("dim" if "absent" in v or "stale" in v or "invalid" in v else "")))
     return t
 
 
@@ -105,7 +105,7 @@ class MonitorApp(App):
             gw.append(("feed", self.feed.error))
         elif self.feed.done.is_set():
             gw.append(("feed", "ended"))
-        self.query_one("#gateway", Static).update(_pairs("gateway (0x3A0, 0x3B0)", gw, _gateway_alarm), layout=False)
+        self.query_one("#gateway", Static).update(_pairs("gateway (0x3A0, 0x3B0, 0x3B1)", gw, _gateway_alarm), layout=False)
         wheels = Table(title="wheels", expand=True, box=None, title_justify="left")
         for col in ("", "target bar", "measured bar", "motor tgt N m", "motor N m"):
             wheels.add_column(col, justify="right")

@@ -42,9 +42,13 @@ LATERAL_ACCEL = ("IMU_YawRateAccel", "lateral_accel")
 STEERING = ("SAS_Steering", "steering_wheel_angle")
 SPEED_INS = ("INS_Reference", "reference_speed")
 SIDESLIP_INS = ("INS_Reference", "reference_sideslip")
-# signals the gateway may put on the wire for the monitor (frame found through the codec)
+# signals the gateway puts on the wire for the monitor (GW_Reference, 0x3B1; frame found through
+# the codec), each with its valid bit: a value sent with its bit 0 shows as "invalid"
 YAW_RATE_REF = "yaw_rate_ref"
 SIDESLIP_ESTIMATE = "sideslip_estimate"
+SPEED_ESTIMATE = "speed_estimate"
+VALID_BIT = {YAW_RATE_REF: "reference_valid", SPEED_ESTIMATE: "reference_valid",
+             SIDESLIP_ESTIMATE: "sideslip_estimate_valid"}
 
 
 @dataclass
@@ -86,7 +90,8 @@ class FrameStats:
 @dataclass(frozen=True)
 class Value:
     """A number on the screen and whether it can be believed: `state` is "ok", "stale" (the
-    frame stopped coming: the last value, shown as such) or "absent" (never on the wire)."""
+    frame stopped coming: the last value, shown as such), "absent" (never on the wire) or
+    "invalid" (the sender says the value is not valid: its valid bit 0; no value)."""
     value: float | None
     state: str
     source: str = ""                 # "IMU_YawRateAccel.yaw_rate"
@@ -119,10 +124,11 @@ class MonitorView:
     frames: tuple[FrameRow, ...]
     signals: tuple[tuple[str, str, float | int, str], ...]   # (frame, signal, value, state)
     yaw_rate: Value                  # rad/s, the gyro's
-    yaw_rate_ref: Value              # rad/s, the gateway's reference (if the wire carries it)
+    yaw_rate_ref: Value              # rad/s, the gateway's reference (GW_Reference, 0x3B1)
     sideslip: Value                  # rad, the GPS/INS reference (INS_Reference)
-    sideslip_estimate: Value         # rad, the gateway's estimate (if the wire carries it)
+    sideslip_estimate: Value         # rad, the gateway's estimate (GW_Reference, 0x3B1)
     speed: Value                     # m/s over ground (INS)
+    speed_estimate: Value            # m/s, the gateway's estimate (GW_Reference, 0x3B1)
     steering_wheel_angle: Value      # rad
     lateral_accel: Value             # m/s^2
     target_pressure_bar: tuple[Value, ...]      # FL, FR, RL, RR (0x3A0)
@@ -264,7 +270,13 @@ class MonitorState:
     def signal(self, signal: str, now: float) -> Value:
         """A signal by its code name, from whichever of our frames carries it (ABSENT if none)."""
         frame = self._signal_frame.get(signal)
-        return ABSENT if frame is None else self.value(frame, signal, now)
+        if frame is None:
+            return ABSENT
+        value = self.value(frame, signal, now)
+        bit = VALID_BIT.get(signal)
+        if bit is not None and value.value is not None and not self._by_name[frame].values.get(bit, 1):
+            return Value(None, "invalid", value.source)
+        return value
 
     def _frame_state(self, stats: FrameStats, now: float) -> str:
         if stats.cycle_s is None:
@@ -293,7 +305,8 @@ class MonitorState:
             now=now, frames=tuple(rows), signals=tuple(signals),
             yaw_rate=self.value(*YAW_RATE, now), yaw_rate_ref=self.signal(YAW_RATE_REF, now),
             sideslip=self.value(*SIDESLIP_INS, now), sideslip_estimate=self.signal(SIDESLIP_ESTIMATE, now),
-            speed=self.value(*SPEED_INS, now), steering_wheel_angle=self.value(*STEERING, now),
+            speed=self.value(*SPEED_INS, now), speed_estimate=self.signal(SPEED_ESTIMATE, now),
+            steering_wheel_angle=self.value(*STEERING, now),
             lateral_accel=self.value(*LATERAL_ACCEL, now),
             target_pressure_bar=tuple(self.value(COMMAND_FRAME, f"target_pressure_{w}_bar", now) for w in WHEELS),
             measured_pressure_bar=tuple(self.value("HCU_WheelPressure", f"wheel_pressure_{w}_bar", now)
@@ -338,7 +351,8 @@ def view_to_dict(view: MonitorView) -> dict:
         "signals": {f"{f}.{s}": {"value": v, "state": st} for f, s, v, st in view.signals},
         "yaw_rate": val(view.yaw_rate), "yaw_rate_ref": val(view.yaw_rate_ref),
         "sideslip": val(view.sideslip), "sideslip_estimate": val(view.sideslip_estimate),
-        "speed": val(view.speed), "steering_wheel_angle": val(view.steering_wheel_angle),
+        "speed": val(view.speed), "speed_estimate": val(view.speed_estimate),
+        "steering_wheel_angle": val(view.steering_wheel_angle),
         "lateral_accel": val(view.lateral_accel),
         "target_pressure_bar": dict(zip(WHEELS, map(val, view.target_pressure_bar))),
         "measured_pressure_bar": dict(zip(WHEELS, map(val, view.measured_pressure_bar))),

@@ -11,9 +11,9 @@ DEG = 180.0 / math.pi
 
 
 def fmt(v: Value, scale: float = 1.0, digits: int = 1, unit: str = "") -> str:
-    """`12.3 deg/s`, `12.3 deg/s (stale)`, `absent`."""
+    """`12.3 deg/s`, `12.3 deg/s (stale)`, `absent`, `invalid`."""
     if v.value is None:
-        return "absent"
+        return v.state if v.state != "ok" else "absent"
     x = v.value * scale
     text = f"{0.0 if abs(x) < 0.5 * 10 ** -digits else x:.{digits}f}" + (f" {unit}" if unit else "")
     return text if v.ok else f"{text} ({v.state})"
@@ -26,12 +26,14 @@ def vehicle_lines(view: MonitorView) -> list[tuple[str, str]]:
     return [
         ("yaw rate", fmt(view.yaw_rate, DEG, 1, "deg/s")),
         ("yaw rate reference", fmt(view.yaw_rate_ref, DEG, 1, "deg/s")
-         + ("" if view.yaw_rate_ref.value is not None else " (the gateway does not send it)")),
+         + (" (no GW_Reference 0x3B1)" if view.yaw_rate_ref.state == "absent" else "")),
         ("yaw rate - reference", err or "-"),
         ("sideslip (INS)", fmt(view.sideslip, DEG, 2, "deg")),
         ("sideslip estimate (GW)", fmt(view.sideslip_estimate, DEG, 2, "deg")
-         + ("" if view.sideslip_estimate.value is not None else " (not on the wire)")),
+         + (" (no GW_Reference 0x3B1)" if view.sideslip_estimate.state == "absent" else "")),
         ("speed (INS)", fmt(view.speed, 3.6, 1, "km/h")),
+        ("speed estimate (GW)", fmt(view.speed_estimate, 3.6, 1, "km/h")
+         + (" (no GW_Reference 0x3B1)" if view.speed_estimate.state == "absent" else "")),
         ("steering wheel", fmt(view.steering_wheel_angle, DEG, 1, "deg")),
         ("lateral accel", fmt(view.lateral_accel, 1.0, 2, "m/s2")),
     ]

@@ -36,8 +36,9 @@ from rcp_gateway.runtime.plausibility import PlausibilityLimits
 from rcp_gateway.runtime.ratekeeper import Ratekeeper, SampleWindow, percentiles_ms
 from rcp_gateway.runtime.redundancy import RedundancyParams
 from rcp_gateway.runtime.snapshot import SensorSnapshot
-from rcp_gateway.wire.codec import (COMMAND_FRAME, FAULT_NAMES, MOTOR_COMMAND_FRAME, STATUS_FRAME, WHEELS,
-                                    Codec, ControlMode, FrameError)
+from rcp_gateway.wire.codec import (COMMAND_FRAME, FAULT_NAMES, MOTOR_COMMAND_FRAME, REFERENCE_FRAME, STATUS_FRAME,
+                                    WHEELS, Codec, ControlMode, FrameError)
+from rcp_gateway.wire.own_frames import send_interval_cycles
 
 RATE_RANGE_HZ = (50.0, 1000.0)
 BUS_DOWN_FAULT = "bus_down"
@@ -78,6 +79,11 @@ def _status_row_of(template: dict):
 
 
 _STATUS_ROW = _status_row_of(_STATUS_TEMPLATE)
+# GW_Reference (0x3B1, for the monitor, display only): every 20 ms (its DBC cycle time), rounded
+# to whole cycles (wire.own_frames.send_interval_cycles); (signal, the active command's
+# diagnostic it carries), by validity group
+_REFERENCE_SIGNALS = (("yaw_rate_ref", "yaw_rate_ref"), ("speed_estimate", "speed"))   # GW_RefValid
+_SIDESLIP_SIGNALS = (("sideslip_estimate", "sideslip_estimate"),)                      # GW_SideSlipEstValid
 
 # command faults that do not set GW_Fault_InvalidInput (no fault; the bus faults: fault_bus_error)
 _NOT_INVALID_INPUT = (None, *BUS_FAULTS)
@@ -243,6 +249,11 @@ class Gateway:
         self._command_at = codec.message_at_function(
             COMMAND_FRAME, {**{f"target_pressure_{w}_bar": i for i, w in enumerate(WHEELS)}, "control_mode": 4})
         self._status_at = codec.message_at_function(STATUS_FRAME, {k: i for i, k in enumerate(_STATUS_TEMPLATE)})
+        # 0x3B1 every round(0.020 x rate) cycles (at least every cycle), from the first cycle on;
+        # its values saturated at the DBC's ranges (the codec would reject)
+        self._reference_every = send_interval_cycles(codec, REFERENCE_FRAME, config.rate_hz)
+        self._reference_due = 0
+        self._reference_ranges = {s: codec.signal_range(s) for s, _ in (*_REFERENCE_SIGNALS, *_SIDESLIP_SIGNALS)}
         vehicle = vehicle or ControllerVehicleParams.from_toml()
         self.max_pressure_bar = vehicle.max_pressure_bar
         # A limit the command frame cannot carry would be clipped by the encoder, not obeyed.
@@ -363,6 +374,10 @@ class Gateway:
                 self.send(self._motor_message(command, now))
             if not self.bus_down:
                 self.send(self._status_message(command, inputs.faults, lateness, now))
+                due = self._reference_due
+                self._reference_due = due + 1 if due + 1 < self._reference_every else 0
+                if due == 0:
+                    self.send(self._reference_message(command, now))
         if self.config.record_history:
             self.history.append((now, command, tuple(shadow_commands), inputs))
         if self.xcp is not None:   # this cycle's measurements, DAQ event
@@ -570,6 +585,23 @@ class Gateway:
         x = lo if lo > lateness else lateness
         values["cycle_lateness"] = hi if hi < x else x
         return self.codec.message(STATUS_FRAME, values, now)
+
+    def _reference_message(self, command: EscCommand, now: float) -> can.Message:
+        """0x3B1 (GW_Reference, display only): the active command's yaw-rate reference, speed and
+        sideslip estimate (its diagnostics), saturated at the DBC's ranges. A group is valid only
+        outside a safe state (no fault) with every diagnostic of it there and finite; an invalid
+        group sends 0 and its valid bit 0."""
+        diag = command.diagnostics
+        values: dict = {}
+        for valid, group in (("reference_valid", _REFERENCE_SIGNALS), ("sideslip_estimate_valid", _SIDESLIP_SIGNALS)):
+            got = [] if command.fault else [diag.get(key) for _, key in group]
+            ok = bool(got) and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                                   for x in got)
+            for (signal, _), x in zip(group, got if ok else [0.0] * len(group)):
+                lo, hi = self._reference_ranges[signal]
+                values[signal] = min(max(float(x), lo), hi)
+            values[valid] = int(ok)
+        return self.codec.message(REFERENCE_FRAME, values, now)
 
     def send(self, msg: can.Message) -> None:
         for attempt in range(self.config.send_retries + 1):

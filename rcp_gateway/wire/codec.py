@@ -67,6 +67,11 @@ SIGNAL_NAMES: dict[str, str] = {
     "GW_CycleCounter": "cycle_counter",
     "GW_YawMomentDemand": "yaw_moment_demand",
     "GW_CycleLateness": "cycle_lateness",
+    "GW_YawRateRef": "yaw_rate_ref",
+    "GW_SideSlipEst": "sideslip_estimate",
+    "GW_SpeedEst": "speed_estimate",
+    "GW_RefValid": "reference_valid",
+    "GW_SideSlipEstValid": "sideslip_estimate_valid",
 }
 for _w in WHEELS:
     _W = _w.upper()
@@ -129,6 +134,7 @@ E2E_FAULTS: dict[str, str] = {f: fault.replace("_stale", "_e2e") for f, fault in
 COMMAND_FRAME = "ESC_TgPrs"          # 0x3A0
 WHEEL_SPEED_FRAME = "WHL_SPD"        # 0x2A1
 STATUS_FRAME = "GW_Status"           # 0x3B0
+REFERENCE_FRAME = "GW_Reference"     # 0x3B1, every 20 ms, for the monitor (display only)
 MOTOR_COMMAND_FRAME = "GW_MotorTorque"    # 0x3A1, cars with electric machines only
 MOTOR_STATUS_FRAME = "MCU_MotorTorque"    # 0x120, cars with electric machines only
 

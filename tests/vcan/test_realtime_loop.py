@@ -18,6 +18,7 @@ import time
 
 from rcp_gateway.wire.bus import BusConfig, open_bus
 from rcp_gateway.wire.codec import Codec
+from rcp_gateway.wire.own_frames import gateway_output_ids
 from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, start_gateway, stop
 
 MANEUVER_WALL_S = 8.0 * TIME_SCALE + 120.0   # ~6 s of simulated time, slowed, plus the evaluation
@@ -59,7 +60,8 @@ def test_two_processes_close_the_loop_and_the_esc_passes(tmp_path, vcan_channel,
     assert plant["max_wheel_pressure_bar"] > 5.0
     frames = dump.frames(10**7, timeout=3.0)   # everything it printed during the run
     ids = {ident for ident, *_ in frames}
-    assert 0x3A0 in ids and 0x3B0 in ids, "candump must see the gateway's command and status frames"
+    # every frame the DBC's gateway node sends (but 0x3A1: a car without machines)
+    assert gateway_output_ids() - {0x3A1} <= ids, "candump must see the gateway's command, status and reference frames"
     # what candump saw of 0x3A0 decodes with our codec, and some of it commands pressure
     codec = Codec()
     commands = [codec.decode_raw(ident, data).values for ident, _, data, _ in frames if ident == 0x3A0]

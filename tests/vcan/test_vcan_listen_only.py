@@ -22,6 +22,7 @@ import pytest
 from rcp_gateway.maps import map_path
 from rcp_gateway.lockstep.compare import compare_logs
 from rcp_gateway.inputs.signal_map import load_map
+from rcp_gateway.wire.own_frames import gateway_output_ids
 from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, stop
 
 FORD_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real-logs" / "ford-fusion-2017"
@@ -88,4 +89,4 @@ def test_listen_only_gateway_agrees_with_offline_compare_on_a_replayed_ford_log(
     # nothing but the replay on the bus: the gateway sent no frame (no 0x3A0, no status)
     frames = dump.frames(10**6, timeout=3.0)
     assert len(frames) == off["frames"]
-    assert not [f for f in frames if f[0] in (0x3A0, 0x3B0)]
+    assert not [f for f in frames if f[0] in gateway_output_ids()]

@@ -31,7 +31,7 @@ from rcp_gateway.wire.own_frames import gateway_output_ids
 from vcan_processes import STARTUP_S, TIME_SCALE, print_logs, start, stop
 
 MANEUVER_WALL_S = 8.0 * TIME_SCALE + 120.0   # ~6 s of simulated time, slowed, plus the evaluation
-GATEWAY_IDS = (0x3A0, 0x3B0)
+GATEWAY_IDS = gateway_output_ids() - {Codec().frame_id("GW_MotorTorque")}   # the DBC's, no machines
 STRUCTURAL = ("parse", "dlc_mismatch", "bad_id", "bad_timestamp", "truncated", "corrupt", "empty")
 SPAN_TOL_S = 0.1           # 20 gateway cycles: a live cycle grid against the log's, plus scheduling
 PLANT_FRAMES = ("WHL_SPD", "SAS_Steering", "IMU_YawRateAccel", "HUB_LateralForce", "HCU_WheelPressure")
