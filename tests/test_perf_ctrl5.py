@@ -29,18 +29,12 @@ def bits(x):
     return struct.pack("<d", x) if isinstance(x, float) else x
 
 
-def deep(x, nan_bits=True):
-    """Every float by its bits, tuples/lists/dicts element by element (keys in their order).
-    nan_bits=False: a NaN is a NaN whatever its sign and payload. (CPython itself does not keep
-    those: which of two NaN operands an addition propagates differs between its generic and its
-    specialised float operations, so one Python function gives -nan on its first calls and +nan
-    once specialised; tests/test_perf_ctrl5.py's force reference test shows it.)"""
+def deep(x):
+    """Every float by its bits, tuples/lists/dicts element by element (keys in their order)."""
     if isinstance(x, dict) or hasattr(x, "items"):
-        return [(k, deep(v, nan_bits)) for k, v in x.items()]
+        return [(k, deep(v)) for k, v in x.items()]
     if isinstance(x, (tuple, list)):
-        return (type(x).__name__, [deep(v, nan_bits) for v in x])
-    if not nan_bits and isinstance(x, float) and x != x:
-        return (type(x).__name__, "nan")
+        return (type(x).__name__, [deep(v) for v in x])
     return (type(x).__name__, bits(x))
 
 
@@ -333,96 +327,9 @@ def test_force_reference_keeps_its_terms_as_the_key_tuple_did(vehicle):
             b = old.update(delta, vx, 0.005)
         except ArithmeticError as err:
             b = ("raises", type(err))
-        assert deep(a, False) == deep(b, False), i        # (a NaN's bits: see deep())
-        assert deep((fast._vy, fast._r, fast._af, fast._ar), False) == \
-            deep((old._vy, old._r, old._af, old._ar), False)
+        assert deep(a) == deep(b), i
+        assert deep((fast._vy, fast._r, fast._af, fast._ar)) == deep((old._vy, old._r, old._af, old._ar))
         assert (fast._kept is None) == (old._kept is None)
         if fast._kept is not None:
-            assert deep(fast._kept[1], False) == deep(old._kept[1], False)
+            assert deep(fast._kept[1]) == deep(old._kept[1])
             assert all(x is y for x, y in zip(fast._kept[0], old._kept[0]))
-
-
-# -- the compiled moment capacity --------------------------------------------------------------
-
-def general_capacity(ctrl, *args, monkeypatch=None):
-    saved = C._capacity_fast
-    C._capacity_fast = lambda *a: None
-    try:
-        return ctrl._moment_capacity(*args)
-    except Exception as err:      # cos(inf), a short tuple: both raise the same
-        return ("raises", type(err), str(err))
-    finally:
-        C._capacity_fast = saved
-
-
-def outcome(ctrl, *args):
-    try:
-        return ctrl._moment_capacity(*args)
-    except Exception as err:      # cos(inf), a short tuple: both raise the same
-        return ("raises", type(err), str(err))
-
-
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")      # numpy scalars' overflow, general code
-@pytest.mark.parametrize("name", ["yaw-rate", "lateral-force", "combined"])
-def test_the_compiled_capacity_is_the_general_code(vehicle, name):
-    import numpy as np
-    from rcp_gateway.wire.codec import SteerState
-    assert C._compile_capacity() not in (None, False)        # numba is a dependency: compiled
-    ctrl = make_controller(name, vehicle)
-    rnd = random.Random(name)
-    odd = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e-300, 1e300, -3000.0]
-
-    def four():
-        vals = tuple(rnd.choice(odd) if rnd.random() < 0.15 else rnd.uniform(-2e3, 9e3) for _ in range(4))
-        kind = rnd.random()
-        if kind < 0.05:
-            return list(vals)                               # not a tuple: the general code
-        if kind < 0.08:
-            return vals[:3]
-        if kind < 0.11:
-            return (int(rnd.uniform(0, 9e3)), *vals[1:])    # not all floats
-        if kind < 0.13:
-            return tuple(np.float64(v) for v in vals)
-        return vals
-
-    for i in range(6000):
-        if i % 1500 == 1499:        # a calibration write of the allocation: new constants
-            ctrl.retune(allocation=dataclasses.replace(
-                ctrl.allocator.cfg, tyre_margin=rnd.choice([0.5, 0.9, 1.0]),
-                rear_in_oversteer=not ctrl.allocator.cfg.rear_in_oversteer,
-                friction=rnd.choice([0.4, 1.0])))
-        sign = rnd.choice([1.0, -1.0])
-        delta = rnd.choice([0.0, -0.0, rnd.uniform(-0.6, 0.6), math.nan, math.inf, np.float64(0.1)])
-        st = rnd.choice(list(SteerState))
-        fz = rnd.choice([None, four(), four()])
-        fy = rnd.choice([None, four(), four()])
-        a, b = outcome(ctrl, sign, delta, st, fz, fy), general_capacity(ctrl, sign, delta, st, fz, fy)
-        assert deep(a) == deep(b), (i, sign, delta, st, fz, fy, a, b)
-
-
-def test_the_compiled_capacity_leaves_odd_constants_to_the_general_code(vehicle):
-    # a zero torque gain: the general code's ZeroDivisionError, not the kernel's
-    veh = dataclasses.replace(vehicle, torque_per_bar_rear=0.0)
-    ctrl = make_controller("lateral-force", veh)
-    from rcp_gateway.wire.codec import SteerState
-    args = (1.0, 0.05, SteerState.UNDERSTEER, (5000.0,) * 4, (100.0,) * 4)
-    assert deep(outcome(ctrl, *args)) == deep(general_capacity(ctrl, *args))
-    assert outcome(ctrl, *args)[0] == "raises"
-    assert ctrl._capacity_kept[1] is None
-    # p_max that is not a plain float
-    ctrl = make_controller("lateral-force", vehicle)
-    ctrl.allocator.p_max = int(vehicle.max_pressure_bar)
-    assert deep(outcome(ctrl, *args)) == deep(general_capacity(ctrl, *args))
-    assert ctrl._capacity_kept[1] is None
-
-
-def test_a_nan_capacity_is_the_general_codes(vehicle):
-    """A NaN p_max makes the capacity NaN: its sign and payload are left to the general code."""
-    from rcp_gateway.wire.codec import SteerState
-    ctrl = make_controller("lateral-force", vehicle)
-    ctrl.allocator.p_max = math.nan
-    args = (1.0, 0.05, SteerState.UNDERSTEER, (5000.0,) * 4, (100.0,) * 4)
-    assert C._capacity_fast(ctrl, *args) is None
-    assert math.isnan(outcome(ctrl, *args))
-    ctrl.allocator.p_max = 150.0
-    assert C._capacity_fast(ctrl, *args) == general_capacity(ctrl, *args) > 0.0

@@ -174,7 +174,6 @@ class _EscBase:
         self.blending_config = blending_config or BlendingConfig()
         self.blender: BlendedAllocator | None = None
         self._release_plan: tuple | None = None    # (blender.actuators, wheel of each or None)
-        self._capacity_kept: tuple | None = None   # (key objects, constants): _capacity_fast
         a, b = vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle   # yaw_response_time's denominator
         self._yaw_den = a * a * vehicle.cornering_stiffness_front + b * b * vehicle.cornering_stiffness_rear
         rcfg = ReferenceConfig(friction=self.gains.friction)
@@ -276,9 +275,6 @@ class _EscBase:
                          fz, fy) -> float:
         """Largest |Mz| the brakes can give in direction `sign` (position limits, tyre bound,
         no rate limit): the saturation the back-calculation unwinds against."""
-        fast = _capacity_fast(self, sign, delta, steer_state, fz, fy)
-        if fast is not None:
-            return fast
         up = self.allocator._static_upper(steer_state, fz, fy)  # static_upper()'s list, not its array
         eff = _yaw_row(self.vehicle, delta)        # effectiveness(self.vehicle, delta)[2].tolist()
         # Plain floats (numpy's scalars cost more than the work): sum(max(0, sign e) u) summed
@@ -445,131 +441,6 @@ def _yaw_row(vehicle: ControllerVehicleParams, steer_angle: float) -> tuple[floa
     _, a, hf, gf, ngf, rear_left, rear_right = c
     cf, sf = math.cos(steer_angle), math.sin(steer_angle)
     return (gf * (hf * cf - a * sf), ngf * (hf * cf + a * sf), rear_left, rear_right)
-
-
-def _capacity_kernel(sign, cf, sf, flags, z0, z1, z2, z3, y0, y1, y2, y3, c):
-    """_EscBase._moment_capacity's arithmetic for plain floats, compiled (numba, fastmath off):
-    allocator._static_upper() (the same expressions as allocation.py's, its min()/max() the
-    builtins' comparisons), _yaw_row() from cf = cos(delta), sf = sin(delta) (computed by the
-    caller, CPython's), and the sum from 0.0, left to right. flags: 1 normal forces given,
-    2 lateral forces given, 4 oversteer, 8 oversteer and not rear_in_oversteer (the rear
-    bounds 0). c: pmax, friction, margin, radius, the four torque gains, a, hf, gf, -gf, the
-    rear levers (rear_left, rear_right)."""
-    pmax = c[0]
-    over = (flags & 4) != 0
-    cap = 0.0
-    for i in range(4):
-        if flags & 1:
-            z = z0 if i == 0 else (z1 if i == 1 else (z2 if i == 2 else z3))
-            grip = c[1] * (0.0 if 0.0 > z else z)                       # max(fz, 0.0)
-            if i < 2 and over:
-                fx_left = grip
-            else:
-                f = 0.0
-                if flags & 2:
-                    f = y0 if i == 0 else (y1 if i == 1 else (y2 if i == 2 else y3))
-                room = grip * grip - f * f
-                fx_left = math.sqrt(0.0 if 0.0 > room else room)        # max(room, 0.0)
-            t = c[2] * fx_left * c[3] / c[4 + i]
-            u = t if t < pmax else pmax                                 # min(pmax, t)
-        else:
-            u = pmax
-        if i >= 2 and flags & 8:
-            u = 0.0
-        if i == 0:
-            e = c[10] * (c[9] * cf - c[8] * sf)
-        elif i == 1:
-            e = c[11] * (c[9] * cf + c[8] * sf)
-        else:
-            e = c[10 + i]
-        se = sign * e
-        cap += (se if se > 0.0 else 0.0) * u                            # max(0.0, se) * u
-    return cap
-
-
-_capacity_compiled = None       # the compiled kernel, False when there is none (no numba)
-
-
-def _compile_capacity():
-    global _capacity_compiled
-    try:
-        import numba
-        from numba import float64, int64, types
-        sig = float64(float64, float64, float64, int64, *([float64] * 8),
-                      types.Array(float64, 1, "C", readonly=False))
-        try:
-            _capacity_compiled = numba.njit(sig, cache=True, fastmath=False,
-                                            error_model="python")(_capacity_kernel)
-        except Exception:        # pragma: no cover - an unwritable cache directory
-            _capacity_compiled = numba.njit(sig, cache=False, fastmath=False,
-                                            error_model="python")(_capacity_kernel)
-    except Exception:            # pragma: no cover - without numba: the general code
-        _capacity_compiled = False
-    return _capacity_compiled
-
-
-def _capacity_constants(alloc, vehicle):
-    """The kernel's constant array for this allocator's config and this vehicle, or None when
-    the general code must decide (a value that is not a plain float, a zero torque gain: the
-    general code's ZeroDivisionError). Kept per (config, p_max, gains, radius, vehicle) objects."""
-    import numpy as np
-    cfg = alloc.cfg
-    gains = alloc._gains
-    radius = alloc.vehicle.rolling_radius
-    key = (cfg, alloc.p_max, gains, alloc.vehicle, vehicle)
-    _yaw_row(vehicle, 0.0)               # its per-vehicle constants, the same objects as it uses
-    _, a, hf, gf, ngf, rear_left, rear_right = _yaw_row_constants
-    vals = (alloc.p_max, cfg.friction, cfg.tyre_margin, radius, *tuple(gains), a, hf, gf, ngf,
-            rear_left, rear_right)
-    if (len(vals) != 14 or any(x.__class__ is not float for x in vals)
-            or any(g == 0.0 for g in gains) or cfg.rear_in_oversteer.__class__ is not bool):
-        return key, None
-    return key, np.array(vals, dtype=np.float64)
-
-
-def _capacity_fast(ctrl, sign: float, delta: float, steer_state, fz, fy):
-    """ctrl._moment_capacity(...) through the compiled kernel, or None: the general code (no
-    numba, a delta or a force that is not a plain float, forces not four of them, constants
-    the kernel does not take). tests/test_perf_ctrl5.py holds it to the general code."""
-    kernel = _capacity_compiled
-    if kernel is None:
-        kernel = _compile_capacity()
-    if kernel is False or delta.__class__ is not float or sign.__class__ is not float:
-        return None
-    alloc = ctrl.allocator
-    kept = ctrl._capacity_kept
-    cfg = alloc.cfg
-    if (kept is None or kept[0][0] is not cfg or kept[0][1] is not alloc.p_max
-            or kept[0][2] is not alloc._gains or kept[0][3] is not alloc.vehicle
-            or kept[0][4] is not ctrl.vehicle):
-        kept = ctrl._capacity_kept = _capacity_constants(alloc, ctrl.vehicle)
-    consts = kept[1]
-    if consts is None:
-        return None
-    over = steer_state == SteerState.OVERSTEER
-    flags = 4 | (0 if cfg.rear_in_oversteer else 8) if over else 0
-    z0 = z1 = z2 = z3 = y0 = y1 = y2 = y3 = 0.0
-    if fz is not None:
-        if fz.__class__ is not tuple or len(fz) != 4:
-            return None
-        z0, z1, z2, z3 = fz
-        if not (z0.__class__ is float and z1.__class__ is float and z2.__class__ is float
-                and z3.__class__ is float):
-            return None
-        flags |= 1
-        if fy is not None:
-            if fy.__class__ is not tuple or len(fy) != 4:
-                return None
-            y0, y1, y2, y3 = fy
-            if not (y0.__class__ is float and y1.__class__ is float and y2.__class__ is float
-                    and y3.__class__ is float):
-                return None
-            flags |= 2
-    cap = kernel(sign, math.cos(delta), math.sin(delta), flags, z0, z1, z2, z3, y0, y1, y2, y3,
-                 consts)
-    # a NaN (a NaN p_max): the general code decides its sign and payload (which of two NaN
-    # operands propagates is the compiler's choice, not the IEEE standard's)
-    return cap if cap == cap else None
 
 
 def _clamp4(pressure, pmax: float) -> tuple[float, float, float, float]:
