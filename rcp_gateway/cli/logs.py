@@ -71,8 +71,9 @@ def add_parsers(sub) -> None:
         "replay", help="put a recorded CAN log on a bus with its original timing",
         description="Replay a CAN log (candump .log, .asc, .blf, .trc, .csv) on an absolute schedule "
                     "from its timestamps; report the pacing error at the end. By default the log's "
-                    "own gateway commands (0x3A0, 0x3B0, 0x3A1) are NOT replayed, so a live gateway on the "
-                    "bus answers instead; --no-drop-commands replays every frame.")
+                    "own gateway frames (every frame the DBC says the gateway sends: 0x3A0, 0x3B0, "
+                    "0x3B1, 0x3A1) are NOT replayed, so a live gateway on the bus answers instead; "
+                    "--no-drop-commands replays every frame.")
     r.add_argument("log", type=Path, help="the log file")
     add_bus_args(r)
     r.add_argument("--loop", type=_loops, default=1, metavar="N",

@@ -5,7 +5,7 @@ decodes inputs. Design: the codec (`wire.codec.Codec`) is the only decoder of ou
 input source is the object that stands between a bus and the gateway with one interface:
 
 - `NativeSource`, our own bus (dbc/rcp_gateway.dbc): the codec's strict decode, and the one
-  own-frame rule (`wire.own_frames.is_gateway_output`): the gateway's own 0x3A0/0x3B0 give
+  own-frame rule (`wire.own_frames.is_gateway_output`): the gateway's own frames (0x3A0, 0x3B0, 0x3B1, 0x3A1) give
   no input;
 - `inputs.signal_map.MappedSource`, another car's bus: its DBC (through `wire.dbc`) and a
   signal map fill our input frames, in SI units, from the foreign frames;
@@ -37,7 +37,7 @@ class InputSource(Protocol):
     #                          fills that never came is the log's loss; False (our own bus): an input
     #                          no frame filled is one the bus does not carry
     channel: str | None      # only this channel's frames are the source's (None: every channel)
-    output_ids: frozenset[int]   # the gateway's own IDs on this bus (our bus: 0x3A0, 0x3B0; a foreign bus: none)
+    output_ids: frozenset[int]   # the gateway's own IDs on this bus (our bus: every frame the DBC's GW node sends; a foreign bus: none)
 
     def frames(self, msg: can.Message) -> list[Frame]:
         """Native Frames (SI values) for one message; [] if irrelevant or one of the gateway's
@@ -61,7 +61,7 @@ class InputSource(Protocol):
 class NativeSource:
     """Our own bus: the codec's strict decode, nothing else.
 
-    The gateway's own output frames (0x3A0, 0x3B0) are not inputs: `frames` returns [] for
+    The gateway's own output frames (0x3A0, 0x3B0, 0x3B1, 0x3A1) are not inputs: `frames` returns [] for
     them (the live gateway counts them as another sender's, compare as the log's outputs)."""
 
     name = "native"

@@ -47,7 +47,7 @@ after that counts as missing. A log that never carries a complete set is counted
 first frame, as before (its `input_wait` says "complete": false). The gateway's cycles, the
 interventions and their episodes are those of the whole log.
 
-The log's own 0x3A0/0x3B0 frames are counted, never used as inputs. An algorithm that
+The log's own gateway frames (0x3A0, 0x3B0, 0x3B1, 0x3A1) are counted, never used as inputs. An algorithm that
 needs an input the log never carried (the source's missing_inputs, or no frame filling it
 in the whole log) is reported "not applicable" with the missing inputs, not run on NaNs
 or zeros. If the steering shows a Sine with Dwell, the FMVSS 126 quantities that can be
@@ -577,7 +577,7 @@ def compare_log(path: str | Path, algorithms: Sequence[str] = DEFAULT_ALGORITHMS
     outputs: Counter = Counter()        # data frames with the gateway's own IDs
     output_ids = source.output_ids      # (only those are reported: only those are counted)
 
-    # the log's 0x3A0/0x3B0 are our gateway's only if they behave like ours (wire.own_frames)
+    # the log's gateway frames are our gateway's only if they behave like ours (wire.own_frames)
     verdicts = {i: v for i, v in judge_gateway_frames(on_channel(timed(read_log(log.path))), codec).items()
                 if i in source.output_ids} if source.output_ids else {}
     ours = {i for i, v in verdicts.items() if v.ours}

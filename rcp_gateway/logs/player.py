@@ -9,7 +9,7 @@ can-utils' `canplayer` and python-can's `can.player`:
   --skip-gaps S       a silence longer than S seconds (log time) is shortened to S
   --filter / --exclude IDS   hex IDs and ranges, `0C0,100-102,0x2A1`
   --remap OLD:NEW     send frames logged with ID OLD as NEW (hex)
-  --drop-commands     (default) do not replay the frames the gateway sends (0x3A0, 0x3B0; 0x3A1 on a car with machines)
+  --drop-commands     (default) do not replay the frames the gateway sends (0x3A0, 0x3B0, 0x3B1; 0x3A1 on a car with machines)
 
 Timing is an ABSOLUTE schedule: frame i is due at start + (t_i - t_0 - shortened gaps) / speed
 and the player sleeps until that instant (MonotonicClock), so a late frame never delays the
@@ -99,7 +99,7 @@ def parse_remap(text: str) -> dict[int, int]:
 
 
 def gateway_command_ids() -> frozenset[int]:
-    """IDs of the frames the DBC says the gateway sends (0x3A0, 0x3B0, 0x3A1): wire.own_frames decides."""
+    """IDs of the frames the DBC says the gateway sends (0x3A0, 0x3B0, 0x3B1, 0x3A1): wire.own_frames decides."""
     from rcp_gateway.wire.own_frames import gateway_output_ids
     return gateway_output_ids()
 
@@ -107,7 +107,7 @@ def gateway_command_ids() -> frozenset[int]:
 def own_gateway_ids(path, channel: str | None = None) -> tuple[frozenset[int], dict]:
     """The gateway IDs whose frames in this log are our gateway's own (wire.own_frames), and
     the verdict for every gateway ID the log carries. Frames of another car that happen to
-    use 0x3A0/0x3B0/0x3A1 are not ours and are replayed."""
+    use 0x3A0/0x3B0/0x3B1/0x3A1 are not ours and are replayed."""
     from rcp_gateway.wire.own_frames import judge_gateway_frames
     ids = gateway_command_ids()
     msgs = (m for m in log_messages(path) if channel is None or str(m.channel) == channel)

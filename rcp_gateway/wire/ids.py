@@ -5,7 +5,7 @@ No imports: the evaluation leaf and the plant take WHEELS from here without load
 from __future__ import annotations
 
 WHEELS = ("fl", "fr", "rl", "rr")   # the DBC's wheel order (its per-wheel signals, every per-wheel tuple)
-GATEWAY_NODE = "GW"            # the DBC node that sends 0x3A0 and 0x3B0
+GATEWAY_NODE = "GW"            # the DBC node that sends 0x3A0, 0x3B0, 0x3B1 (and 0x3A1)
 MAX_ID = 0x1FFFFFFF            # 29-bit
 MAX_STD_ID = 0x7FF
 
