@@ -155,6 +155,8 @@ def test_the_fast_path_keeps_the_general_codes_numpy_scalars():
     assert kinds == {float, np.float64}
 
 
+# (a NaN demand among the odd inputs: numpy says so in the general code, which is the point)
+@pytest.mark.filterwarnings("ignore:invalid value encountered in matmul:RuntimeWarning")
 def test_odd_inputs_take_the_general_code_with_its_results_and_errors():
     v = ControllerVehicleParams.from_toml(VEHICLES / MOTOR_CARS[0])
     cases = [
